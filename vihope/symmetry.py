@@ -1,0 +1,69 @@
+"""Object symmetry metadata, shared by ADD-S, the flip filter and the simulator's object set."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vihope.geometry import quat_canonical, quat_from_axis_angle, quat_multiply
+
+__all__ = ["Symmetry"]
+
+
+@dataclass(frozen=True)
+class Symmetry:
+    """Rotational symmetries of an object, in the object frame.
+
+    Attributes:
+        discrete: wxyz quaternions ``S`` such that the shape is unchanged by ``R @ S`` (the identity
+            is implied and need not be listed). Example: a box has 180 deg turns about x, y, z.
+        axis: unit axis ``(3,)`` of a continuous rotational symmetry (a can about its long axis), or None.
+        near_symmetric: True when the shape is (nearly) symmetric but the appearance is not (a
+            mustard bottle's front/back, scissors flipped): the symmetry above is then geometric only,
+            and the flip filter gates flips instead of folding them.
+    """
+
+    discrete: tuple[tuple[float, float, float, float], ...] = ()
+    axis: tuple[float, float, float] | None = None
+    near_symmetric: bool = False
+
+    def __post_init__(self) -> None:
+        for q in self.discrete:
+            if len(q) != 4:
+                raise ValueError(f"symmetry quaternion must have 4 entries (w, x, y, z), got {q}")
+        if self.axis is not None:
+            a = np.asarray(self.axis, dtype=np.float64)
+            if a.shape != (3,) or np.linalg.norm(a) < 1e-9:
+                raise ValueError(f"symmetry axis must be a non-zero 3-vector, got {self.axis}")
+
+    @property
+    def is_symmetric(self) -> bool:
+        """True when any symmetry (discrete or continuous) is declared."""
+        return bool(self.discrete) or self.axis is not None
+
+    def rotations(self, n_continuous: int = 36) -> np.ndarray:
+        """All symmetry rotations as ``(S, 4)`` wxyz quaternions, identity first.
+
+        A continuous axis is sampled at ``n_continuous`` angles; combined with the discrete set.
+        """
+        base = [np.array([1.0, 0.0, 0.0, 0.0])] + [quat_canonical(np.array(q)) for q in self.discrete]
+        if self.axis is None:
+            return np.stack(base)
+        angles = np.linspace(0.0, 2 * np.pi, n_continuous, endpoint=False)
+        cont = quat_from_axis_angle(np.tile(np.asarray(self.axis, float), (n_continuous, 1)), angles)
+        out = [quat_multiply(c, b) for b in base for c in cont]
+        return quat_canonical(np.stack(out))
+
+    def to_dict(self) -> dict:
+        """JSON-friendly form."""
+        return {"discrete": [list(q) for q in self.discrete],
+                "axis": None if self.axis is None else list(self.axis),
+                "near_symmetric": self.near_symmetric}
+
+    @staticmethod
+    def from_dict(d: dict) -> "Symmetry":
+        """Inverse of :meth:`to_dict`."""
+        return Symmetry(discrete=tuple(tuple(float(x) for x in q) for q in d.get("discrete", ())),
+                        axis=None if d.get("axis") is None else tuple(float(x) for x in d["axis"]),
+                        near_symmetric=bool(d.get("near_symmetric", False)))
