@@ -1,0 +1,70 @@
+"""Camera conventions: intrinsics, MuJoCo->OpenCV conversion, projection of a known point."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from vihope.geometry import backproject_depth, project_points
+from vihope_env.camera import CameraConfig, CameraRenderer, intrinsics_from_fovy, mujoco_to_opencv_camera
+
+XML = """
+<mujoco>
+  <visual><global offwidth="160" offheight="120"/></visual>
+  <worldbody>
+    <light pos="0 0 2" dir="0 0 -1"/>
+    <camera name="cam" pos="0.05 -0.6 0.1" xyaxes="1 0 0 0 0.2 1" fovy="50"/>
+    <geom name="ball" type="sphere" size="0.01" pos="{x} {y} {z}" rgba="1 0 0 1"/>
+    <geom name="wall" type="box" size="0.05 0.005 0.05" pos="0.0 0.2 0.0" rgba="0 0 1 1"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _model(point):
+    m = mujoco.MjModel.from_xml_string(XML.format(x=point[0], y=point[1], z=point[2]))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    return m, d
+
+
+def test_intrinsics_from_fovy_centre_and_focal():
+    K = intrinsics_from_fovy(90.0, 160, 120)
+    assert K[0, 0] == pytest.approx(60.0)
+    assert K[1, 1] == pytest.approx(60.0)
+    assert K[0, 2] == pytest.approx(79.5) and K[1, 2] == pytest.approx(59.5)
+
+
+def test_mujoco_to_opencv_camera_axes():
+    # A MuJoCo camera at the origin with identity orientation looks down -z with y up.
+    t = mujoco_to_opencv_camera(np.zeros(3), np.eye(3))
+    assert np.allclose(t[:3, 2], [0, 0, -1])   # OpenCV z (forward) = MuJoCo -z
+    assert np.allclose(t[:3, 1], [0, -1, 0])   # OpenCV y (down) = MuJoCo -y
+
+
+@pytest.mark.parametrize("point", [(0.0, 0.0, 0.0), (0.06, 0.05, -0.04), (-0.08, -0.1, 0.05)])
+def test_known_point_projects_to_its_pixel(point):
+    m, d = _model(point)
+    cam = m.camera("cam").id
+    ball = m.geom("ball").id
+    r = CameraRenderer(m, cam, np.array([ball]), np.array([], dtype=int), CameraConfig(width=160, height=120))
+    out = r.render(d, rgb=False, depth=True, mask=True, occlusion=False)
+    t_world_cam = mujoco_to_opencv_camera(d.cam_xpos[cam], d.cam_xmat[cam])
+    p_cam = np.linalg.inv(t_world_cam) @ np.array([*point, 1.0])
+    assert p_cam[2] > 0, "the point must be in front of the camera"
+    uv = project_points(p_cam[None, :3], r.K)[0]
+    v, u = np.nonzero(out["mask"])
+    assert len(u) > 5
+    # The centroid of a small sphere's pixels is its centre's projection (to within half a pixel).
+    assert abs(u.mean() - uv[0]) < 0.5 and abs(v.mean() - uv[1]) < 0.5
+    # Depth back-projected through K lands on the sphere's surface (radius 1 cm) within 2 mm.
+    pts = backproject_depth(out["depth"], r.K, out["mask"])
+    dist = np.linalg.norm(pts - p_cam[:3], axis=1)
+    assert np.all(np.abs(dist - 0.01) < 0.002)
+    r.close()
+
+
+def test_camera_config_validation():
+    with pytest.raises(ValueError, match="width"):
+        CameraConfig(width=0)
+    with pytest.raises(ValueError, match="mask_noise"):
+        CameraConfig(mask_noise=2.0)

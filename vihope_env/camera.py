@@ -1,0 +1,232 @@
+"""The RGB-D camera: intrinsics, the MuJoCo->OpenCV frame conversion, and rendering of RGB, depth, mask.
+
+MuJoCo cameras look down their -z axis with y up; OpenCV cameras look down +z with y down. The
+conversion happens once, in :func:`mujoco_to_opencv_camera`, and everything after it is OpenCV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+__all__ = [
+    "CameraConfig",
+    "CameraRenderer",
+    "intrinsics_from_fovy",
+    "mujoco_to_opencv_camera",
+    "corrupt_mask",
+]
+
+# Rotation taking OpenCV camera axes to MuJoCo camera axes (x same, y and z flipped).
+_CV_TO_MJ = np.diag([1.0, -1.0, -1.0])
+
+#: geom group the hand is moved into so one render can hide it (for the occlusion measure).
+HAND_GEOM_GROUP = 5
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Image settings of the main camera.
+
+    Attributes:
+        width, height: image size in pixels (16..1024).
+        mask_noise: imitate a segmentation network: 0 = exact mask; p in (0, 1] = probability per
+            frame of an erode/dilate by ``mask_noise_pixels`` and of dropping small blobs.
+        mask_noise_pixels: erosion/dilation radius in pixels (>= 1).
+        depth_far: depth beyond this (m) reads as 0 (no return).
+    """
+
+    width: int = 128
+    height: int = 128
+    mask_noise: float = 0.0
+    mask_noise_pixels: int = 1
+    depth_far: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or not 16 <= v <= 1024:
+                raise ValueError(f"CameraConfig.{name} must be an int in [16, 1024], got {v!r}")
+        if not 0.0 <= self.mask_noise <= 1.0:
+            raise ValueError(f"CameraConfig.mask_noise must be in [0, 1], got {self.mask_noise}")
+        if self.mask_noise_pixels < 1:
+            raise ValueError(f"CameraConfig.mask_noise_pixels must be >= 1, got {self.mask_noise_pixels}")
+        if self.depth_far <= 0:
+            raise ValueError(f"CameraConfig.depth_far must be > 0 m, got {self.depth_far}")
+
+
+def intrinsics_from_fovy(fovy_deg: float, width: int, height: int) -> np.ndarray:
+    """OpenCV ``K`` (3, 3) of a MuJoCo camera with vertical field of view ``fovy_deg`` and square pixels.
+
+    The principal point is the image centre; with OpenCV's convention (centre of the top-left
+    pixel at (0, 0)) that is ``((W - 1) / 2, (H - 1) / 2)``.
+    """
+    f = 0.5 * height / np.tan(np.deg2rad(fovy_deg) / 2.0)
+    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def mujoco_to_opencv_camera(cam_pos: np.ndarray, cam_xmat: np.ndarray) -> np.ndarray:
+    """``T_world_cam`` (4, 4) in the OpenCV convention from a MuJoCo camera's world position and
+    orientation matrix (``data.cam_xpos[i]``, ``data.cam_xmat[i].reshape(3, 3)``)."""
+    t = np.eye(4)
+    t[:3, :3] = np.asarray(cam_xmat, dtype=np.float64).reshape(3, 3) @ _CV_TO_MJ
+    t[:3, 3] = cam_pos
+    return t
+
+
+def corrupt_mask(mask: np.ndarray, rng: np.random.Generator, prob: float, pixels: int) -> np.ndarray:
+    """Imitate segmentation errors: with probability ``prob`` erode or dilate by ``pixels`` and
+    with probability ``prob`` drop a random connected blob. Returns a new uint8 mask."""
+    from scipy import ndimage
+
+    out = mask.astype(bool)
+    if prob <= 0 or not out.any():
+        return out.astype(np.uint8)
+    if rng.random() < prob:
+        struct = ndimage.generate_binary_structure(2, 1)
+        if rng.random() < 0.5:
+            out = ndimage.binary_erosion(out, struct, iterations=pixels)
+        else:
+            out = ndimage.binary_dilation(out, struct, iterations=pixels)
+    if rng.random() < prob:
+        labels, n = ndimage.label(out)
+        if n > 1:
+            out[labels == rng.integers(1, n + 1)] = False
+    return out.astype(np.uint8)
+
+
+#: geom group of collision-only geoms (invisible; never rendered).
+COLLISION_GEOM_GROUP = 3
+
+
+class CameraRenderer:
+    """Renders RGB, depth, the object mask and the occlusion measure from one MuJoCo camera.
+
+    Two GL passes per frame: (A) the full scene, reading RGB and depth together; (B) a segmentation
+    pass with the hand hidden, reading geom ids and depth. Pass B gives the object's unoccluded
+    silhouette; the visible mask is the silhouette where the full scene's depth is not in front of
+    the object's (so the hand hides exactly what it covers). Occlusion = 1 - visible / silhouette.
+
+    Args:
+        model: compiled model; the hand's geoms are moved to :data:`HAND_GEOM_GROUP` here so pass B
+            can hide them (groups only affect visualisation). Render quality settings of the model
+            (MSAA samples, primitive tessellation) are lowered here for CPU speed.
+        camera_id: id of the camera to render.
+        object_geom_ids, hand_geom_ids: geoms of the object and of the hand.
+        config: image settings.
+        shadows: render shadows (about 20x slower on the CPU).
+    """
+
+    def __init__(self, model: mujoco.MjModel, camera_id: int, object_geom_ids: np.ndarray,
+                 hand_geom_ids: np.ndarray, config: CameraConfig, shadows: bool = False) -> None:
+        self.config = config
+        self.camera_id = int(camera_id)
+        self._model = model
+        model.geom_group[np.asarray(hand_geom_ids, dtype=np.int64)] = HAND_GEOM_GROUP
+        vis = model.vis
+        vis.global_.offwidth = max(vis.global_.offwidth, config.width)
+        vis.global_.offheight = max(vis.global_.offheight, config.height)
+        vis.quality.offsamples = 0          # no MSAA: the resolve dominates small CPU renders
+        vis.quality.numslices = min(vis.quality.numslices, 12)
+        vis.quality.numstacks = min(vis.quality.numstacks, 8)
+        self._gl = mujoco.GLContext(config.width, config.height)
+        self._gl.make_current()
+        self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
+        self._reverse_z = hasattr(mujoco, "mjtDepthMap")
+        if self._reverse_z:
+            self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._scene = mujoco.MjvScene(model, maxgeom=1000)
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        self._cam = mujoco.MjvCamera()
+        self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._cam.fixedcamid = self.camera_id
+        self._rect = mujoco.MjrRect(0, 0, config.width, config.height)
+        self._opt_all = mujoco.MjvOption()
+        self._opt_all.geomgroup[:] = 1
+        self._opt_all.geomgroup[COLLISION_GEOM_GROUP] = 0
+        self._opt_no_hand = mujoco.MjvOption()
+        self._opt_no_hand.geomgroup[:] = self._opt_all.geomgroup
+        self._opt_no_hand.geomgroup[HAND_GEOM_GROUP] = 0
+        self.K = intrinsics_from_fovy(float(model.cam_fovy[self.camera_id]), config.width, config.height)
+        self._is_object = np.zeros(model.ngeom + 1, dtype=bool)
+        self._is_object[np.asarray(object_geom_ids, dtype=np.int64)] = True
+        h, w = config.height, config.width
+        self._rgb = np.empty((h, w, 3), np.uint8)
+        self._depth = np.empty((h, w), np.float32)
+
+    def _pass(self, data: mujoco.MjData, option: mujoco.MjvOption, segment: bool) -> tuple[np.ndarray, np.ndarray]:
+        """One GL pass; returns (rgb or id-colour image (H,W,3) uint8, metric depth (H,W) float32), top row first."""
+        scn = self._scene
+        mujoco.mjv_updateScene(self._model, data, option, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, scn)
+        scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segment
+        scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = segment
+        mujoco.mjr_render(self._rect, scn, self._ctx)
+        mujoco.mjr_readPixels(self._rgb, self._depth, self._rect, self._ctx)
+        return np.flipud(self._rgb).copy(), self._metric_depth(np.flipud(self._depth))
+
+    def _metric_depth(self, raw: np.ndarray) -> np.ndarray:
+        extent = self._model.stat.extent
+        near = np.float32(self._model.vis.map.znear * extent)
+        far = np.float32(self._model.vis.map.zfar * extent)
+        z = raw.astype(np.float64)
+        if self._reverse_z:  # MuJoCo >= 3.3 renders with reversed Z
+            c = -(far + near) / (far - near)
+            d = -(np.float32(2) * far * near) / (far - near)
+            c = np.float32(-0.5) * c - np.float32(0.5)
+            d = np.float32(-0.5) * d
+            metric = d / (z + c)
+        else:
+            metric = near / (1.0 - z * (1.0 - near / far))
+        out = metric.astype(np.float32)
+        out[(out >= self.config.depth_far) | ~np.isfinite(out)] = 0.0
+        return out
+
+    def _object_pixels(self, idcolor: np.ndarray) -> np.ndarray:
+        img = idcolor.astype(np.int64)
+        segid = img[..., 0] + img[..., 1] * 256 + img[..., 2] * 65536 - 1  # -1 = background
+        scn = self._scene
+        lut = np.zeros(scn.ngeom + 1, dtype=bool)  # last entry: background
+        for i in range(scn.ngeom):
+            g = scn.geoms[i]
+            if g.objtype == int(mujoco.mjtObj.mjOBJ_GEOM) and 0 <= g.segid < scn.ngeom:
+                lut[g.segid] = self._is_object[g.objid]
+        return lut[np.clip(segid, -1, scn.ngeom - 1)]
+
+    def render(self, data: mujoco.MjData, rgb: bool = True, depth: bool = True, mask: bool = True,
+               occlusion: bool = True) -> dict[str, np.ndarray | float]:
+        """Render the requested images of the current state.
+
+        Returns:
+            dict with any of ``rgb`` (H,W,3) uint8, ``depth`` (H,W) float32 m (0 = no return),
+            ``mask`` (H,W) uint8 0/1, ``occlusion`` float in [0, 1] (share of the hand-free
+            object silhouette hidden by the hand; NaN when the object is out of view).
+        """
+        self._gl.make_current()
+        out: dict[str, np.ndarray | float] = {}
+        color, depth_all = self._pass(data, self._opt_all, segment=False)
+        if rgb:
+            out["rgb"] = color
+        if depth:
+            out["depth"] = depth_all
+        if mask or occlusion:
+            ids, depth_obj = self._pass(data, self._opt_no_hand, segment=True)
+            full = self._object_pixels(ids)
+            # Visible where nothing (the hand) is in front of the object's own surface.
+            visible = full & (depth_all >= depth_obj - 1e-4) & (depth_all > 0)
+            if mask:
+                out["mask"] = visible.astype(np.uint8)
+            if occlusion:
+                n_full = int(full.sum())
+                out["occlusion"] = float("nan") if n_full == 0 else 1.0 - float(visible.sum()) / n_full
+        return out
+
+    def close(self) -> None:
+        """Free the GL context."""
+        if getattr(self, "_gl", None) is not None:
+            self._ctx.free()
+            self._gl.free()
+            self._gl = None

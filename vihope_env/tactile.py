@@ -1,0 +1,313 @@
+"""Geometric tactile pads: taxel pressures and contact points from the object's surface samples.
+
+No MuJoCo sensors: once per control step the taxel centres of every pad that can reach the object
+are moved into the object frame and matched against the object's surface samples.
+
+Pad frame (given by the hand): origin at the centre of the sensing face, +z the outward normal of
+the face (from the finger toward the object), the face spans ``x in [-hx, hx]``, ``y in [-hy, hy]``.
+Taxel centres are the cell centres of an ``r x r`` grid on the face; ``pressure[p, iy, ix]`` is
+the taxel in row ``iy`` (along y) and column ``ix`` (along x); flat index ``p*r*r + iy*r + ix``.
+
+Pressure model: ``d`` is the signed distance (m) of the taxel centre to the object surface
+(negative inside). ``pressure = clip((s - d) / (2 s), 0, 1)`` with ``s = sensing_distance``: 0 when
+the taxel is ``s`` away, 0.5 touching, 1 at ``s`` penetration. A taxel is in contact when
+``pressure > threshold``; its contact point is the taxel projected onto the surface.
+
+Signed distance from samples: with the surface sample ``p`` nearest the taxel and its outward
+normal ``n``, ``d_n = (q - p) . n`` is the distance to the tangent plane. That is exact on faces but
+too small beyond an edge, where the foot of the perpendicular leaves the sampled patch; so the
+tangential offset ``t = |q - p - d_n n|`` beyond a tolerance ``h`` is added back:
+``|d| = sqrt(d_n^2 + max(t - h, 0)^2)``, sign from ``d_n``. The contact point is the foot
+``q - d_n n``, kept within the sample spacing of ``p``. The nearest sample is looked up in a
+lazily filled 1 mm grid (``_NearestSampleField``) instead of a k-d tree query per taxel, which
+keeps 12 pads x 32 x 32 taxels within a few ms; ``h`` is the sample spacing plus the cell
+half-diagonal (about 2.5 mm with 20,000 samples on the mustard bottle), so taxels up to ``h``
+beyond a convex edge read as if the face went on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vihope.geometry import pose_to_matrix
+
+if TYPE_CHECKING:
+    from vihope_env.objects.samples import ObjectSamples
+
+__all__ = ["TactileConfig", "TactileReading", "TactileSensor", "taxel_grid"]
+
+MAX_RESOLUTION = 32
+_SPACING: "weakref.WeakKeyDictionary[object, float]" = weakref.WeakKeyDictionary()
+
+
+@dataclass(frozen=True)
+class TactileConfig:
+    """Tactile pad settings.
+
+    Attributes:
+        resolution: taxels per side, ``r`` in 1..32 (an ``r x r`` grid per pad).
+        threshold: pressure above which a taxel counts as in contact, in [0, 1).
+        sensing_distance: m, > 0; the distance over which pressure ramps from 0 to 0.5 (touch).
+    """
+
+    resolution: int = 8
+    threshold: float = 0.2
+    sensing_distance: float = 0.002
+
+    def __post_init__(self) -> None:
+        r = self.resolution
+        if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 1 <= r <= MAX_RESOLUTION:
+            raise ValueError(f"TactileConfig.resolution must be an integer in [1, {MAX_RESOLUTION}], got {r!r}")
+        t = self.threshold
+        if not isinstance(t, (int, float)) or not math.isfinite(t) or not 0.0 <= t < 1.0:
+            raise ValueError(f"TactileConfig.threshold must be a pressure in [0, 1), got {t!r}")
+        s = self.sensing_distance
+        if not isinstance(s, (int, float)) or not math.isfinite(s) or s <= 0.0:
+            raise ValueError(f"TactileConfig.sensing_distance must be a positive distance in metres, got {s!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class TactileReading:
+    """One reading of all pads.
+
+    Attributes:
+        pressure: ``(P, r, r)`` float32 in [0, 1].
+        points_world: ``(P*r*r, 3)`` float32 world positions (m) of the contact points (the taxel
+            projected onto the object surface) where ``contact_mask``; zeros elsewhere.
+        contact_mask: ``(P*r*r,)`` bool, ``pressure > threshold``.
+    """
+
+    pressure: np.ndarray
+    points_world: np.ndarray
+    contact_mask: np.ndarray
+
+    @property
+    def n_contacts(self) -> int:
+        """Number of taxels in contact."""
+        return int(np.count_nonzero(self.contact_mask))
+
+    @property
+    def contact_points(self) -> np.ndarray:
+        """``(n_contacts, 3)`` float32 world positions of the taxels in contact."""
+        return self.points_world[self.contact_mask]
+
+
+def taxel_grid(half_sizes: np.ndarray, resolution: int) -> np.ndarray:
+    """Taxel centres ``(P, r*r, 3)`` in each pad frame (z = 0) for half sizes ``(P, 2)`` (m)."""
+    u = (np.arange(resolution) + 0.5) / resolution * 2.0 - 1.0  # cell centres in [-1, 1]
+    gy, gx = np.meshgrid(u, u, indexing="ij")
+    unit = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+    return unit[None] * np.concatenate([half_sizes, np.ones((len(half_sizes), 1))], axis=1)[:, None, :]
+
+
+class TactileSensor:
+    """Geometric tactile pads (see the module docstring for frames and the pressure model).
+
+    Example:
+        >>> sensor = TactileSensor(TactileConfig(resolution=8), np.full((12, 2), 0.01))
+        >>> reading = sensor.measure(pad_poses, object_pose, object_samples(spec), spec.radius)
+    """
+
+    def __init__(self, config: TactileConfig, pad_half_sizes: np.ndarray) -> None:
+        half = np.asarray(pad_half_sizes, dtype=np.float64)
+        if half.ndim != 2 or half.shape[1] != 2 or half.shape[0] < 1:
+            raise ValueError(f"pad_half_sizes must have shape (P, 2) with P >= 1, got {half.shape}")
+        if not np.all(np.isfinite(half)) or np.any(half <= 0):
+            raise ValueError(f"pad_half_sizes must be positive finite half-widths in metres, got {half.tolist()}")
+        self.config = config
+        self.half_sizes = half
+        self.n_pads = half.shape[0]
+        self.taxels_local = taxel_grid(half, config.resolution)           # (P, n, 3)
+        self.pad_radius = np.linalg.norm(half, axis=1)                      # (P,)
+        self.n_taxels = config.resolution ** 2
+
+    def measure(self, pad_poses_world: np.ndarray, object_pose_world: np.ndarray,
+                samples: "ObjectSamples", object_radius: float) -> TactileReading:
+        """Pressures and contact points of all pads.
+
+        Args:
+            pad_poses_world: ``(P, 4, 4)`` pad-to-world transforms.
+            object_pose_world: ``(7,)`` object pose in the world (position m + wxyz quaternion).
+            samples: the object's surface samples (object frame) with their k-d tree.
+            object_radius: m, bounding-sphere radius of the object about its origin; pads whose
+                bounding sphere cannot reach it are skipped (zeros).
+        Raises:
+            ValueError: wrong shapes or non-finite poses.
+        """
+        pads = np.asarray(pad_poses_world, dtype=np.float64)
+        if pads.shape != (self.n_pads, 4, 4) or not np.all(np.isfinite(pads)):
+            raise ValueError(f"pad_poses_world must be finite with shape ({self.n_pads}, 4, 4), got {pads.shape}")
+        pose = np.asarray(object_pose_world, dtype=np.float64)
+        if pose.shape != (7,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"object_pose_world must be a finite (7,) pose (position m + wxyz quaternion), "
+                             f"got shape {pose.shape}")
+        obj = pose_to_matrix(pose)
+        r, n, s = self.config.resolution, self.n_taxels, self.config.sensing_distance
+        pressure = np.zeros((self.n_pads, n), dtype=np.float32)
+        points = np.zeros((self.n_pads * n, 3), dtype=np.float32)
+        contact = np.zeros(self.n_pads * n, dtype=bool)
+        reach = float(object_radius) + self.pad_radius + s
+        active = np.nonzero(np.linalg.norm(pads[:, :3, 3] - obj[:3, 3], axis=1) <= reach)[0]
+        if active.size:
+            rot_wo, t_wo = obj[:3, :3], obj[:3, 3]
+            rot = rot_wo.T @ pads[active, :3, :3]                                   # R_wo^T R_pad
+            off = (pads[active, :3, 3] - t_wo) @ rot_wo                             # R_wo^T (t_pad - t_wo)
+            q = (self.taxels_local[active] @ rot.transpose(0, 2, 1) + off[:, None]).reshape(-1, 3)
+            field = _field_for(samples, margin=s)
+            p_act, d_n, t2, plane = self._pressure(q, field)
+            p_act = p_act.astype(np.float32)
+            pressure[active] = p_act.reshape(len(active), n)
+            hit = p_act > self.config.threshold   # on the stored float32 values, so mask and pressure agree
+            if np.any(hit):
+                foot = field.project(q[hit], d_n[hit], t2[hit], plane[hit])
+                rows = (active[:, None] * n + np.arange(n)[None]).reshape(-1)[hit]
+                points[rows] = foot @ rot_wo.T + t_wo
+                contact[rows] = True
+        return TactileReading(pressure=pressure.reshape(self.n_pads, r, r), points_world=points,
+                              contact_mask=contact)
+
+    def _pressure(self, q: np.ndarray, field: "_NearestSampleField"
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Pressures ``(N,)`` of object-frame taxels ``(N, 3)``, with what projecting them needs:
+        tangent-plane distances ``(N,)``, squared tangential offsets ``(N,)`` and planes ``(N, 6)``
+        (nearest sample point, outward normal)."""
+        s = self.config.sensing_distance
+        ids = field.nearest(q)
+        plane = np.take(field.planes, np.maximum(ids, 0), axis=0)
+        diff = q - plane[:, :3]
+        d_n = np.einsum("ij,ij->i", diff, plane[:, 3:])
+        t2 = np.einsum("ij,ij->i", diff, diff) - d_n * d_n
+        d = d_n.copy()
+        off_patch = np.nonzero(t2 > field.tolerance ** 2)[0]
+        if off_patch.size:
+            excess = np.sqrt(t2[off_patch]) - field.tolerance
+            d[off_patch] = np.copysign(np.sqrt(d_n[off_patch] ** 2 + excess * excess), d_n[off_patch])
+        pressure = np.clip((s - d) * (0.5 / s), 0.0, 1.0)
+        pressure[ids < 0] = 0.0
+        return pressure, d_n, t2, plane
+
+
+class _NearestSampleField:
+    """Lazily filled grid of "nearest surface sample to the cell centre" over the object's bounding box.
+
+    A k-d tree query costs about 1.6 us per point on the target machine, too slow for 12 x 32 x 32
+    taxels per control step; a grid lookup is a few arithmetic operations. Cells are filled on
+    first use (a k-d tree query of their centres) and kept, so the cost is paid once per region of
+    the object a pad visits. A cell's value depends only on its centre, so results do not depend on
+    the order of queries. The outermost layer of cells (farther than ``margin`` plus one cell from
+    the bounding box) holds -1, "no sample": points outside the grid are clamped onto it, pressure 0.
+
+    The nearest sample to the cell centre may differ from the one nearest the taxel; on a face that
+    changes nothing (the distance is taken to the sample's tangent plane), elsewhere it is covered
+    by ``tolerance`` = sample spacing + cell half-diagonal.
+    """
+
+    def __init__(self, samples: "ObjectSamples", margin: float, cell: float = 0.001,
+                 max_cells: int = 4_000_000) -> None:
+        pts = samples.surface_points
+        pad = margin + 2.0 * cell
+        lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
+        cell = max(cell, float(np.cbrt(np.prod(hi - lo) / max_cells)))
+        self.cell = cell
+        self.lo = lo
+        self.shape = np.ceil((hi - lo) / cell).astype(np.int64) + 1
+        self.strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
+        index = np.full(tuple(self.shape), -2, dtype=np.int32)   # -2: not computed yet
+        index[[0, -1], :, :] = -1
+        index[:, [0, -1], :] = -1
+        index[:, :, [0, -1]] = -1
+        self.index = index.reshape(-1)
+        self.kdtree = samples.kdtree
+        self.planes = np.concatenate([samples.surface_points, samples.surface_normals], axis=1)
+        self.spacing = _sample_spacing(samples)
+        self.tolerance = self.spacing + 0.5 * np.sqrt(3.0) * cell
+
+    def nearest(self, q: np.ndarray) -> np.ndarray:
+        """Index ``(N,)`` of the sample nearest each point's cell centre; -1 outside the grid."""
+        ijk = np.clip(((q - self.lo) * (1.0 / self.cell)).astype(np.int64), 0, self.shape - 1)
+        flat = ijk[:, 0] * self.strides[0] + ijk[:, 1] * self.strides[1] + ijk[:, 2]
+        vals = np.take(self.index, flat)
+        missing = vals == -2
+        if np.any(missing):
+            todo = np.unique(flat[missing])
+            cells = np.stack(np.unravel_index(todo, tuple(self.shape)), axis=1)
+            _, nn = self.kdtree.query(self.lo + (cells + 0.5) * self.cell, k=1)
+            self.index[todo] = nn
+            vals = np.take(self.index, flat)
+        return vals
+
+    def project(self, q: np.ndarray, d_n: np.ndarray, t2: np.ndarray, plane: np.ndarray) -> np.ndarray:
+        """Surface points ``(N, 3)``: ``q`` dropped onto its nearest sample's tangent plane, kept
+        within the sample spacing of that sample (``d_n``, ``t2``, ``plane`` from the pressure step)."""
+        foot = q - d_n[:, None] * plane[:, 3:]
+        far = np.nonzero(t2 > self.spacing ** 2)[0]
+        if far.size:
+            p = plane[far, :3]
+            foot[far] = p + (foot[far] - p) * (self.spacing / np.sqrt(t2[far]))[:, None]
+        return foot
+
+
+_FIELDS: "weakref.WeakKeyDictionary[object, dict[float, _NearestSampleField]]" = weakref.WeakKeyDictionary()
+
+
+def _field_for(samples: "ObjectSamples", margin: float) -> _NearestSampleField:
+    """The (cached) nearest-sample field of ``samples`` covering ``margin`` around the bounding box."""
+    per = _FIELDS.setdefault(samples, {})
+    if margin not in per:
+        per[margin] = _NearestSampleField(samples, margin)
+    return per[margin]
+
+
+def _sample_spacing(samples: "ObjectSamples") -> float:
+    """Typical distance ``h`` (m) from a surface point to its nearest sample: ~1.2 / sqrt(sample density).
+
+    Estimated from the median nearest-neighbour distance ``m`` of the samples (for area-uniform
+    samples ``m ~ 0.47 / sqrt(density)``), cached per samples object.
+    """
+    if samples not in _SPACING:
+        pts = samples.surface_points
+        sub = pts[:: max(1, len(pts) // 500)]
+        dist, _ = samples.kdtree.query(sub, k=2)
+        _SPACING[samples] = float(2.55 * np.median(dist[:, 1]))
+    return _SPACING[samples]
+
+
+def _benchmark(resolutions: tuple[int, ...] = (4, 8, 32), n_pads: int = 12,
+               repeats: int = 200) -> dict[int, tuple[float, float]]:
+    """(median, first-call) ms per ``measure`` with ``n_pads`` pads pressed onto the mustard bottle."""
+    from vihope_env.objects import load_object, object_samples
+
+    spec = load_object("mustard_bottle")
+    samples = object_samples(spec)
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(samples.surface_points), n_pads, replace=False)
+    pads = np.tile(np.eye(4), (n_pads, 1, 1))
+    for k, i in enumerate(pick):
+        z = -samples.surface_normals[i]
+        x = np.cross(z, [0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0])
+        x /= np.linalg.norm(x)
+        pads[k, :3, :3] = np.column_stack([x, np.cross(z, x), z])
+        pads[k, :3, 3] = samples.surface_points[i] - 0.0005 * z
+    pose = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    out = {}
+    for r in resolutions:
+        sensor = TactileSensor(TactileConfig(resolution=r), np.full((n_pads, 2), 0.01))
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            sensor.measure(pads, pose, samples, spec.radius)
+            times.append(time.perf_counter() - t0)
+        out[r] = (1e3 * float(np.median(times)), 1e3 * times[0])
+    return out
+
+
+if __name__ == "__main__":
+    for res, (median_ms, first_ms) in _benchmark().items():
+        print(f"12 pads at {res}x{res} on mustard_bottle: median {median_ms:.3f} ms per measure() "
+              f"(first call, filling the grid: {first_ms:.2f} ms)")
