@@ -1,0 +1,68 @@
+"""The tracking benchmark end to end on a tiny suite, and suite validation."""
+
+import json
+
+import pytest
+
+from vihope_env.bench.suite import load_suite
+
+TINY = """
+name = "tiny"
+description = "test"
+objects = ["scissors"]
+trajectories_per_object = 1
+steps = 30
+image_size = [64, 64]
+tactile_resolutions = [4]
+tactile_point_budgets = [0, 10]
+occlusion_bins = [0.0, 0.5, 1.0]
+time_series_trajectories = 1
+loop_rate_steps = 3
+
+[[methods]]
+name = "oracle"
+kind = "oracle"
+rotation_noise_deg = 1.0
+flip_rate = 0.3
+
+[[methods]]
+name = "missing"
+kind = "checkpoint"
+path = "checkpoints/does_not_exist.pt"
+optional = true
+"""
+
+
+def test_tiny_suite_writes_report(tmp_path):
+    from vihope_env.bench.track import run_track
+
+    suite = tmp_path / "tiny.toml"
+    suite.write_text(TINY)
+    out = tmp_path / "report"
+    res = run_track(str(suite), out, progress=False)
+    assert (out / "report.md").exists() and (out / "error_vs_occlusion.png").exists()
+    data = json.loads((out / "results.json").read_text())
+    assert data["frames"] == res["frames"] > 10
+    m = data["methods"]["oracle"]
+    assert m["raw"]["flip_rate"] > 0.1
+    assert m["filtered"]["flip_rate"] < 0.1 * m["raw"]["flip_rate"] + 1e-9
+    assert "missing" in data["skipped_methods"]
+    assert "| oracle | filtered |" in (out / "report.md").read_text()
+
+
+def test_shipped_suites_load():
+    for name in ("quick", "standard", "full"):
+        s = load_suite(name)
+        assert s.seed_split in ("val", "test") and s.methods
+
+
+def test_suite_errors(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\nunknown_key = 1\n')
+    with pytest.raises(ValueError, match="unknown keys"):
+        load_suite(str(bad))
+    with pytest.raises(FileNotFoundError, match="nosuchsuite"):
+        load_suite("nosuchsuite")
+    bad.write_text('name = "bad"\nseed_split = "train"\n[[methods]]\nname="o"\nkind="oracle"\n')
+    with pytest.raises(ValueError, match="seed_split"):
+        load_suite(str(bad))

@@ -1,0 +1,97 @@
+"""ViHOPEObservation: spaces, filter reset, plug-in estimators, vector envs, SB3."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import vihope_env  # noqa: F401
+from vihope.geometry import angular_error
+from vihope_env.estimators import OracleConfig, OracleEstimator
+from vihope_env.wrappers import ViHOPEObservation
+
+FAST = dict(object_name="scissors", image_size=(64, 64))
+
+
+def _oracle(**kw):
+    return OracleEstimator(OracleConfig(**kw), seed=0)
+
+
+def test_adds_pose_keys_and_updates_space():
+    env = ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), estimator=_oracle(),
+                            outputs=("pose", "completed_voxels"))
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    assert obs["pose_estimate"].shape == (7,) and obs["pose_valid"][0] == 1
+    assert obs["completed_voxels"].shape == (32, 32, 32)
+    np.testing.assert_allclose(obs["pose_estimate"], info["object_pose"], atol=1e-5)
+    assert info["estimate_latency_ms"] >= 0 and info["filter_status"] != "off"
+    env.close()
+
+
+def test_filter_suppresses_oracle_flips_in_closed_loop():
+    env = ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST),
+                            estimator=_oracle(flip_rate=0.3, rotation_noise_deg=1.0))
+    obs, info = env.reset(seed=0)
+    raw_flips = filt_flips = 0
+    zero = np.zeros(env.action_space.shape, np.float32)
+    for _ in range(40):
+        obs, _, term, trunc, info = env.step(zero)
+        true_q = info["object_pose"][3:]
+        raw_flips += angular_error(true_q, info["pose_estimate_raw"][3:]) > np.pi / 2
+        filt_flips += angular_error(true_q, obs["pose_estimate"][3:].astype(float)) > np.pi / 2
+        if term or trunc:
+            break
+    assert raw_flips >= 5
+    assert filt_flips <= 0.1 * raw_flips
+    env.close()
+
+
+def test_reset_clears_the_filter():
+    env = ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), estimator=_oracle())
+    env.reset(seed=0)
+    first = env._filter
+    env.reset(seed=1)
+    assert env._filter is not first and env._filter.initialized
+
+
+def test_rejects_env_without_camera_and_bad_estimator():
+    with pytest.raises(ValueError, match="rgb"):
+        ViHOPEObservation(gym.make("ViHOPE-InHand-v0", modalities=("tactile",)), estimator=_oracle())
+    with pytest.raises(TypeError, match="estimate"):
+        ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), estimator=object())
+    with pytest.raises(ValueError, match="outputs"):
+        ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), estimator=_oracle(), outputs=("pose", "mesh"))
+
+
+def test_icp_tracker_plugs_in():
+    from vihope_env.estimators import make_icp_tracker
+
+    env = ViHOPEObservation(gym.make("ViHOPE-InHand-v0", object_name="gelatin_box", image_size=(96, 96)),
+                            estimator=make_icp_tracker(["gelatin_box"]), filter=False)
+    obs, info = env.reset(seed=0)
+    assert obs["pose_estimate"].shape == (7,)
+    if obs["pose_valid"][0]:
+        assert np.linalg.norm(obs["pose_estimate"][:3] - info["object_pose"][:3]) < 0.05
+    env.close()
+
+
+def test_vector_env_and_sb3_ppo_smoke():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    def make():
+        return ViHOPEObservation(gym.make("ViHOPE-InHand-v0", object_name="gelatin_box", image_size=(32, 32),
+                                          modalities=("rgb", "depth", "mask", "tactile")),
+                                 estimator=_oracle(rotation_noise_deg=2.0), outputs=("pose",))
+
+    vec = gym.vector.SyncVectorEnv([make, make])
+    obs, _ = vec.reset(seed=0)
+    assert obs["pose_estimate"].shape == (2, 7)
+    vec.close()
+    from gymnasium.wrappers import FilterObservation
+    env = FilterObservation(make(), ["pose_estimate", "pose_valid", "tactile_pressure"])
+    model = PPO("MultiInputPolicy", env, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=32)
+    action, _ = model.predict(env.observation_space.sample(), deterministic=True)
+    assert env.action_space.contains(action)
+    env.close()

@@ -1,0 +1,73 @@
+"""``vihope-bench latency``: estimator latency at batch 1 (median) and batch throughput, on frames
+rendered by the env, with the ICP tracker measured in the same run as the reference."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+__all__ = ["collect_frames", "run_latency", "add_latency_command"]
+
+
+def collect_frames(n: int = 32, object_name: str = "mustard_bottle", seed: int = 0) -> list:
+    """``n`` frames of one scripted trajectory (held-out test seed)."""
+    import gymnasium as gym
+    import vihope_env  # noqa: F401
+    from vihope_env.frames import frame_from_obs
+
+    env = gym.make("ViHOPE-InHand-v0", object_name=object_name, max_episode_steps=10**6)
+    obs, info = env.reset(seed=seed)
+    frames = [frame_from_obs(obs, info)]
+    zero = np.zeros(env.action_space.shape, np.float32)
+    while len(frames) < n:
+        obs, _, term, trunc, info = env.step(zero)
+        frames.append(frame_from_obs(obs, info))
+        if term or trunc:
+            obs, info = env.reset(seed=seed + len(frames))
+    env.close()
+    return frames
+
+
+def _median_ms(estimator, frames, repeats: int) -> float:
+    times = []
+    for i in range(repeats):
+        f = frames[i % len(frames)]
+        t0 = time.perf_counter()
+        estimator.estimate(f)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
+def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 32) -> dict:
+    """Latency of the checkpoint's estimator (None = shipped ViHOPE) and of ICP, same frames, same run."""
+    import torch
+
+    from vihope.estimator import load_estimator, measure_latency
+    from vihope.resources import resource_path
+    from vihope_env.estimators import make_icp_tracker
+
+    path = checkpoint or resource_path("assets", "checkpoints/vihope_default.pt")
+    frames = collect_frames(max(batch_size, 32))
+    est = load_estimator(path)
+    out = {"checkpoint": str(path), "torch_threads": torch.get_num_threads(),
+           "estimator": measure_latency(est, frames, n=n)}
+    icp = make_icp_tracker(["mustard_bottle"])
+    out["icp_median_ms_batch1"] = _median_ms(icp, frames, min(n, 50))
+    return out
+
+
+def add_latency_command(sub) -> None:
+    """Register ``latency`` on the vihope-bench sub-parser."""
+    p = sub.add_parser("latency", help="estimator latency (batch 1 median) and batch throughput")
+    p.add_argument("--checkpoint", default=None, help="checkpoint path (default: the shipped ViHOPE)")
+    p.add_argument("-n", type=int, default=100, help="timed repeats")
+    p.add_argument("--batch-size", type=int, default=32)
+
+    def _run(args: argparse.Namespace) -> int:
+        print(json.dumps(run_latency(args.checkpoint, args.n, args.batch_size), indent=2))
+        return 0
+
+    p.set_defaults(func=_run)

@@ -1,0 +1,95 @@
+"""Environment speed: env.step/s for physics + tactile, for the full observation, and for the peer
+``HandManipulateBlock_ContinuousTouchSensors-v1`` (Gymnasium-Robotics) in the same run.
+
+Speeds are medians over repeats (these machines are shared and noisy).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+__all__ = ["measure_env", "measure_peer", "run_perf"]
+
+PEER_ID = "HandManipulateBlock_ContinuousTouchSensors-v1"
+
+_PEER_SNIPPET = r"""
+import json, sys, time, numpy as np
+import gymnasium as gym, gymnasium_robotics
+gym.register_envs(gymnasium_robotics)
+env = gym.make("%s")
+env.reset(seed=0)
+steps, repeats = %d, %d
+rates = []
+zero = np.zeros(env.action_space.shape, np.float32)
+for _ in range(repeats):
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(zero)
+        if term or trunc:
+            env.reset()
+    rates.append(steps / (time.perf_counter() - t0))
+import mujoco
+print(json.dumps({"steps_per_s": float(np.median(rates)), "mujoco": mujoco.__version__}))
+"""
+
+
+def measure_env(steps: int = 200, repeats: int = 5, **make_kwargs: Any) -> dict[str, float]:
+    """Median env.step/s of ``ViHOPE-InHand-v0`` made with ``make_kwargs`` (zero actions)."""
+    import gymnasium as gym
+    import vihope_env  # noqa: F401
+
+    env = gym.make("ViHOPE-InHand-v0", max_episode_steps=10**9, **make_kwargs)
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space.shape, np.float32)
+    for _ in range(10):
+        env.step(zero)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(zero)
+            if term or trunc:
+                env.reset()
+        rates.append(steps / (time.perf_counter() - t0))
+    env.close()
+    return {"steps_per_s": float(np.median(rates)), "ms_per_step": float(1000.0 / np.median(rates))}
+
+
+def measure_peer(python: str | None = None, steps: int = 500, repeats: int = 5) -> dict[str, Any]:
+    """Run the peer env in ``python`` (an interpreter with gymnasium-robotics and mujoco <= 3.11).
+
+    Returns ``{"available": False, "reason": ...}`` when it cannot be imported there.
+    """
+    python = python or sys.executable
+    code = _PEER_SNIPPET % (PEER_ID, steps, repeats)
+    try:
+        proc = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=600)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return {"available": False, "reason": str(exc)}
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["unknown error"])[-1]
+        return {"available": False, "reason": f"{PEER_ID} not runnable with {python}: {last}"}
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out["available"] = True
+    out["python"] = python
+    return out
+
+
+def run_perf(peer_python: str | None = None, steps: int = 200, repeats: int = 5) -> dict[str, Any]:
+    """All speed numbers of the README in one run."""
+    result: dict[str, Any] = {}
+    result["physics_tactile"] = measure_env(steps, repeats, modalities=("tactile", "proprio"))
+    result["physics_tactile_32x32"] = measure_env(steps, repeats, modalities=("tactile", "proprio"),
+                                                  tactile_resolution=32)
+    result["full_observation"] = measure_env(steps, repeats)
+    result["peer"] = measure_peer(peer_python, steps=max(steps, 500), repeats=repeats)
+    if result["peer"].get("available"):
+        result["physics_tactile_vs_peer"] = (result["physics_tactile"]["steps_per_s"]
+                                             / result["peer"]["steps_per_s"])
+    return result

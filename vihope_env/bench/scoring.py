@@ -1,0 +1,119 @@
+"""Run a method over recorded trajectories (raw and filtered) and turn its answers into errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vihope.filter import PoseFilter, PoseFilterConfig
+from vihope.frame import PoseEstimate, VisuoTactileFrame
+from vihope.metrics import add, add_s, angular_error_deg, position_error
+
+__all__ = ["FrameErrors", "run_on_trajectory", "frame_errors", "subsample_tactile", "make_method"]
+
+
+@dataclass
+class FrameErrors:
+    """Per-frame errors of one method on one trajectory (NaN where the estimate was invalid).
+
+    Attributes (all (T,)): position (m), angular (deg), add (m), add_s (m), valid (bool), latency_ms.
+    """
+
+    position: np.ndarray
+    angular: np.ndarray
+    add: np.ndarray
+    add_s: np.ndarray
+    valid: np.ndarray
+    latency_ms: np.ndarray
+
+    @staticmethod
+    def concat(items: list["FrameErrors"]) -> "FrameErrors":
+        """Stack the frames of several trajectories."""
+        return FrameErrors(*(np.concatenate([getattr(e, f.name) for e in items])
+                             for f in dataclasses.fields(FrameErrors)))
+
+    def select(self, keep: np.ndarray) -> "FrameErrors":
+        """The frames where ``keep`` (T,) is True."""
+        return FrameErrors(*(getattr(self, f.name)[keep] for f in dataclasses.fields(FrameErrors)))
+
+
+def run_on_trajectory(estimator: Any, traj, filter_config: PoseFilterConfig | None
+                      ) -> tuple[list[PoseEstimate], list[PoseEstimate] | None]:
+    """Estimate every frame of ``traj`` (raw), and filter the sequence when a config is given.
+
+    The latency of the filtered estimates includes the filter update.
+    """
+    if hasattr(estimator, "reset"):
+        estimator.reset()
+    flt = PoseFilter(traj.symmetry, filter_config) if filter_config is not None else None
+    raw, filtered = [], [] if flt is not None else None
+    for frame, pose in zip(traj.frames, traj.poses):
+        if getattr(estimator, "uses_ground_truth", False):
+            estimator.set_ground_truth(pose)
+        t0 = time.perf_counter()
+        est = estimator.estimate(frame)
+        t_est = (time.perf_counter() - t0) * 1e3
+        est = dataclasses.replace(est, latency_ms=t_est)
+        raw.append(est)
+        if flt is not None:
+            t1 = time.perf_counter()
+            f = flt.update(est)
+            filtered.append(dataclasses.replace(f, latency_ms=t_est + (time.perf_counter() - t1) * 1e3))
+    return raw, filtered
+
+
+def frame_errors(estimates: list[PoseEstimate], true_poses: np.ndarray, model_points: np.ndarray) -> FrameErrors:
+    """Errors of ``estimates`` against ``true_poses`` (T, 7) with the object's model points (M, 3)."""
+    est = np.stack([e.pose for e in estimates])
+    valid = np.array([e.valid for e in estimates], bool)
+    pos = position_error(true_poses[:, :3], est[:, :3])
+    ang = angular_error_deg(true_poses[:, 3:], est[:, 3:])
+    a = add(model_points, true_poses, est)
+    s = add_s(model_points, true_poses, est)
+    nan = ~valid
+    for arr in (pos, ang, a, s):
+        arr[nan] = np.nan
+    return FrameErrors(pos, ang, a, s, valid, np.array([e.latency_ms for e in estimates], float))
+
+
+def subsample_tactile(frame: VisuoTactileFrame, budget: int, rng: np.random.Generator) -> VisuoTactileFrame:
+    """The frame with at most ``budget`` tactile points (random subset; 0 removes the modality)."""
+    pts = frame.tactile_points
+    if len(pts) > budget:
+        pts = pts[np.sort(rng.choice(len(pts), budget, replace=False))] if budget > 0 else pts[:0]
+    return dataclasses.replace(frame, tactile_points=pts)
+
+
+def make_method(spec, object_names) -> Any:
+    """Build the estimator a suite's :class:`MethodSpec` describes.
+
+    Raises FileNotFoundError for a missing checkpoint (the caller skips ``optional`` methods).
+    """
+    kind, params = spec.kind, dict(spec.params)
+    if kind == "checkpoint":
+        from vihope.estimator import load_estimator
+        from vihope.resources import resource_path
+
+        path = params.pop("path", None)
+        if path is None:
+            raise ValueError(f"method {spec.name!r}: kind 'checkpoint' needs a 'path' (relative to assets/)")
+        from pathlib import Path
+        p = Path(path)
+        return load_estimator(p if p.is_absolute() else resource_path("assets", path), **params)
+    if kind == "icp":
+        from vihope.icp import ICPConfig
+        from vihope_env.estimators import make_icp_tracker
+
+        return make_icp_tracker(object_names, ICPConfig(**params) if params else None)
+    if kind == "oracle":
+        from vihope_env.estimators import OracleConfig, OracleEstimator
+
+        seed = int(params.pop("seed", 0))
+        if "flip_axis" in params:
+            params["flip_axis"] = tuple(params["flip_axis"])
+        return OracleEstimator(OracleConfig(**params), seed=seed)
+    raise ValueError(f"unknown method kind {kind!r}")

@@ -1,0 +1,286 @@
+"""``vihope-bench track``: the tracking benchmark.
+
+Records a suite's held-out trajectories once, runs every method on them raw and filtered, and
+writes a report folder: ``report.md``, ``results.json`` and PNG plots (error vs occlusion, vs
+number of tactile points, vs tactile point budget, over time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vihope.filter import PoseFilterConfig
+from vihope.metrics import mean_ci95
+from vihope.report import binned_stats, format_mean_ci, markdown_table, plot_binned, plot_series, write_json
+from vihope_env.bench.rollout import record_trajectories
+from vihope_env.bench.scoring import FrameErrors, frame_errors, make_method, run_on_trajectory, subsample_tactile
+from vihope_env.bench.suite import load_suite
+
+__all__ = ["run_track", "add_track_command", "FLIP_DEG"]
+
+FLIP_DEG = 90.0
+
+
+def _model_points(names) -> dict[str, np.ndarray]:
+    from vihope_env.objects.samples import object_samples
+    from vihope_env.objects.spec import load_object
+
+    return {n: object_samples(load_object(n)).model_points for n in names}
+
+
+def _summary(e: FrameErrors) -> dict[str, Any]:
+    v = e.valid
+    out = {"frames": int(len(v)), "valid_rate": float(v.mean()) if len(v) else float("nan"),
+           "latency_ms_median": float(np.median(e.latency_ms)) if len(v) else float("nan")}
+    for key, scale in (("position", 100.0), ("angular", 1.0), ("add", 100.0), ("add_s", 100.0)):
+        m, ci = mean_ci95(getattr(e, key)[v] * scale)
+        out[key] = {"mean": m, "ci95": ci}
+    out["flip_rate"] = float(np.mean(e.angular[v] > FLIP_DEG)) if v.any() else float("nan")
+    return out
+
+
+def _filter_config(path: str | None, dt: float) -> PoseFilterConfig:
+    if path is None:
+        return PoseFilterConfig(dt=dt)
+    d = json.loads(Path(path).read_text())
+    d["dt"] = dt
+    return PoseFilterConfig(**d)
+
+
+def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | None = None,
+              progress: bool = True) -> dict[str, Any]:
+    """Run the suite and write the report folder; returns the results dict (also in results.json)."""
+    from tqdm import tqdm
+
+    from vihope_env.sim import SimConfig
+
+    suite = load_suite(suite_name)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    dt = SimConfig().timestep * SimConfig().n_substeps
+    fcfg = _filter_config(filter_config_path, dt)
+    model_pts = _model_points(suite.objects)
+    methods, skipped = {}, {}
+    for spec in suite.methods:
+        try:
+            methods[spec.name] = make_method(spec, suite.objects)
+        except FileNotFoundError as e:
+            if not spec.optional:
+                raise
+            skipped[spec.name] = str(e)
+    n_traj = len(suite.objects) * suite.trajectories_per_object
+    main_res = suite.tactile_resolutions[0]
+    bar = tqdm(total=n_traj * len(suite.tactile_resolutions), desc="recording", disable=not progress)
+    recorded = {r: record_trajectories(suite, r, bar) for r in suite.tactile_resolutions}
+    bar.close()
+    trajs = recorded[main_res]
+    results: dict[str, Any] = {"suite": suite.name, "methods": {}, "skipped_methods": skipped,
+                               "filter_config": fcfg.__dict__, "trajectories": len(trajs),
+                               "frames": int(sum(len(t.frames) for t in trajs)),
+                               "dropped": int(sum(t.dropped for t in trajs)),
+                               "env_step_ms_median": float(np.median(np.concatenate([t.step_ms[1:] for t in trajs])))}
+    per_method_errors: dict[str, dict[str, list[FrameErrors]]] = {}
+    bar = tqdm(total=len(methods) * len(trajs), desc="estimating", disable=not progress)
+    for name, est in methods.items():
+        raw_all, flt_all = [], []
+        for t in trajs:
+            raw, flt = run_on_trajectory(est, t, fcfg)
+            raw_all.append(frame_errors(raw, t.poses, model_pts[t.object_name]))
+            flt_all.append(frame_errors(flt, t.poses, model_pts[t.object_name]))
+            bar.update(1)
+        per_method_errors[name] = {"raw": raw_all, "filtered": flt_all}
+    bar.close()
+    sym_objects = {t.object_name for t in trajs if t.symmetry.is_symmetric or t.symmetry.near_symmetric}
+    occ = np.concatenate([t.occlusion for t in trajs])
+    ntac = np.concatenate([t.n_tactile for t in trajs]).astype(float)
+    obj_of_frame = np.concatenate([[t.object_name] * len(t.frames) for t in trajs])
+    is_sym = np.isin(obj_of_frame, sorted(sym_objects))
+    tac_edges = np.unique(np.quantile(ntac, np.linspace(0, 1, 6))) if len(ntac) else np.array([0, 1])
+    occ_series, tac_series = {}, {}
+    for name, errs in per_method_errors.items():
+        entry: dict[str, Any] = {}
+        for mode in ("raw", "filtered"):
+            e = FrameErrors.concat(errs[mode])
+            s = _summary(e)
+            s["symmetric_objects"] = _summary(e.select(is_sym))
+            s["other_objects"] = _summary(e.select(~is_sym))
+            s["per_object"] = {o: _summary(e.select(obj_of_frame == o)) for o in suite.objects}
+            s["vs_occlusion"] = binned_stats(occ, e.angular, list(suite.occlusion_bins))
+            s["vs_occlusion_position_cm"] = binned_stats(occ, e.position * 100, list(suite.occlusion_bins))
+            s["vs_tactile_contacts"] = binned_stats(ntac, e.angular, list(tac_edges))
+            entry[mode] = s
+            occ_series[f"{name} ({mode})"] = s["vs_occlusion"]
+            tac_series[f"{name} ({mode})"] = s["vs_tactile_contacts"]
+        raw_flip = entry["raw"]["symmetric_objects"]["flip_rate"]
+        flt_flip = entry["filtered"]["symmetric_objects"]["flip_rate"]
+        entry["flip_reduction_symmetric"] = (1.0 - flt_flip / raw_flip) if raw_flip and raw_flip > 0 else None
+        results["methods"][name] = entry
+    results["tactile_budget_sweep"] = _budget_sweep(suite, methods, trajs, model_pts)
+    results["tactile_resolution_sweep"] = {
+        name: {str(r): _summary(FrameErrors.concat(
+            [frame_errors(run_on_trajectory(est, t, None)[0], t.poses, model_pts[t.object_name])
+             for t in recorded[r]])) for r in suite.tactile_resolutions}
+        for name, est in methods.items()} if len(suite.tactile_resolutions) > 1 else {}
+    results["loop_rate"] = _loop_rate(suite, methods, fcfg)
+    results["seconds"] = round(time.perf_counter() - t_start, 1)
+    _plots(out, occ_series, tac_series, results, per_method_errors, trajs, suite)
+    write_json(out / "results.json", results)
+    (out / "report.md").write_text(render_report(results, suite))
+    return results
+
+
+def _budget_sweep(suite, methods, trajs, model_pts) -> dict[str, Any]:
+    out = {}
+    for name, est in methods.items():
+        if getattr(est, "uses_ground_truth", False) or not suite.tactile_point_budgets:
+            continue
+        out[name] = {}
+        for budget in suite.tactile_point_budgets:
+            rng = np.random.default_rng(budget)
+            errs = []
+            for t in trajs:
+                sub = type(t)(**{**t.__dict__, "frames": [subsample_tactile(f, budget, rng) for f in t.frames]})
+                errs.append(frame_errors(run_on_trajectory(est, sub, None)[0], t.poses, model_pts[t.object_name]))
+            out[name][str(budget)] = _summary(FrameErrors.concat(errs))
+    return out
+
+
+def _loop_rate(suite, methods, fcfg) -> dict[str, Any]:
+    """Hz of the whole loop: env step with rendering + estimate + filter, through the wrapper."""
+    import gymnasium as gym
+
+    from vihope_env.wrappers import ViHOPEObservation
+
+    out = {}
+    for name, est in methods.items():
+        if getattr(est, "uses_ground_truth", False):
+            continue
+        env = ViHOPEObservation(gym.make(suite.env_id, object_name=suite.objects[0], image_size=suite.image_size,
+                                         tactile_resolution=suite.tactile_resolutions[0]), estimator=est, filter=fcfg)
+        env.reset(seed=0)
+        zero = np.zeros(env.action_space.shape, np.float32)
+        times = []
+        for _ in range(suite.loop_rate_steps):
+            t0 = time.perf_counter()
+            _, _, term, trunc, _ = env.step(zero)
+            times.append(time.perf_counter() - t0)
+            if term or trunc:
+                env.reset(seed=1)
+        env.close()
+        out[name] = {"hz_median": float(1.0 / np.median(times)), "ms_median": float(1e3 * np.median(times))}
+    return out
+
+
+def _plots(out: Path, occ_series, tac_series, results, per_method_errors, trajs, suite) -> None:
+    plot_binned(occ_series, "occlusion (fraction of silhouette hidden)", "angular error (deg)",
+                out / "error_vs_occlusion.png")
+    plot_binned(tac_series, "taxels in contact", "angular error (deg)", out / "error_vs_tactile_contacts.png")
+    sweep = results["tactile_budget_sweep"]
+    if sweep:
+        series = {n: [{"lo": int(b), "hi": int(b), "n": s["frames"], "mean": s["angular"]["mean"],
+                       "ci": s["angular"]["ci95"]} for b, s in d.items()] for n, d in sweep.items()}
+        plot_binned(series, "tactile points given to the estimator", "angular error (deg)",
+                    out / "error_vs_tactile_budget.png")
+    for i, t in enumerate(trajs[: suite.time_series_trajectories]):
+        series = {}
+        for name, errs in per_method_errors.items():
+            series[f"{name} raw"] = errs["raw"][i].angular
+            series[f"{name} filtered"] = errs["filtered"][i].angular
+        plot_series(np.arange(len(t.frames)), series, "step", "angular error (deg)",
+                    out / f"error_over_time_{i}_{t.object_name}.png")
+
+
+def render_report(results: dict[str, Any], suite) -> str:
+    """The Markdown report of :func:`run_track` results."""
+    lines = [f"# Tracking benchmark: suite `{suite.name}`", "", suite.description, "",
+             f"Command: `vihope-bench track --suite {suite.name}`  ",
+             f"{results['trajectories']} held-out trajectories ({suite.seed_split} seeds), {results['frames']} frames, "
+             f"{results['dropped']} dropped; objects: {', '.join(suite.objects)}; tactile {suite.tactile_resolutions[0]}x"
+             f"{suite.tactile_resolutions[0]}; machine: {platform.machine()}, {results['seconds']} s.", ""]
+    if results["skipped_methods"]:
+        lines += [f"Skipped (not available): {', '.join(results['skipped_methods'])}", ""]
+    header = ["Method", "Filter", "Position (cm)", "Angular (deg)", "ADD (cm)", "ADD-S (cm)",
+              f"Flip rate (>{FLIP_DEG:.0f} deg)", "Valid", "Latency (ms, median)"]
+    rows = []
+    for name, entry in results["methods"].items():
+        for mode in ("raw", "filtered"):
+            s = entry[mode]
+            rows.append([name, mode] + [_mc(s[k]) for k in ("position", "angular", "add", "add_s")]
+                        + [f"{100 * s['flip_rate']:.1f}%", f"{100 * s['valid_rate']:.0f}%",
+                           f"{s['latency_ms_median']:.2f}"])
+    lines += ["## Methods", "", markdown_table(header, rows), ""]
+    rows = []
+    for name, entry in results["methods"].items():
+        r, f = entry["raw"], entry["filtered"]
+        red = entry["flip_reduction_symmetric"]
+        rows.append([name, f"{100 * r['symmetric_objects']['flip_rate']:.1f}%",
+                     f"{100 * f['symmetric_objects']['flip_rate']:.1f}%", "n/a" if red is None else f"{100 * red:.0f}%",
+                     _mc(r["other_objects"]["angular"]), _mc(f["other_objects"]["angular"])])
+    lines += ["## Flip suppression", "", "Symmetric and near-symmetric objects: flip rate raw vs filtered; "
+              "other objects: angular error raw vs filtered (deg).", "",
+              markdown_table(["Method", "Flips raw", "Flips filtered", "Reduction", "Angular others raw",
+                              "Angular others filtered"], rows), ""]
+    rows = []
+    for name, entry in results["methods"].items():
+        for obj, s in entry["filtered"]["per_object"].items():
+            rows.append([name, obj, _mc(s["position"]), _mc(s["angular"]), _mc(s["add_s"]),
+                         f"{100 * s['flip_rate']:.1f}%"])
+    lines += ["## Per object (filtered)", "", markdown_table(["Method", "Object", "Position (cm)", "Angular (deg)",
+                                                              "ADD-S (cm)", "Flip rate"], rows), ""]
+    rows = [[n, f"{v['hz_median']:.1f}", f"{v['ms_median']:.1f}"] for n, v in results["loop_rate"].items()]
+    lines += ["## Closed loop rate", "", "env.step with rendering + estimate + filter through `ViHOPEObservation`; "
+              f"env.step alone: {results['env_step_ms_median']:.2f} ms (median).", "",
+              markdown_table(["Method", "Hz (median)", "ms/step"], rows), ""]
+    if results["tactile_budget_sweep"]:
+        rows = [[n, b, _mc(s["position"]), _mc(s["angular"])] for n, d in results["tactile_budget_sweep"].items()
+                for b, s in d.items()]
+        lines += ["## Tactile point budget (raw)", "", markdown_table(["Method", "Tactile points", "Position (cm)",
+                                                                       "Angular (deg)"], rows), ""]
+    if results["tactile_resolution_sweep"]:
+        rows = [[n, r, _mc(s["position"]), _mc(s["angular"])] for n, d in results["tactile_resolution_sweep"].items()
+                for r, s in d.items()]
+        lines += ["## Tactile resolution (raw)", "", markdown_table(["Method", "Taxels per side", "Position (cm)",
+                                                                     "Angular (deg)"], rows), ""]
+    lines += ["Plots: `error_vs_occlusion.png`, `error_vs_tactile_contacts.png`, `error_vs_tactile_budget.png`, "
+              "`error_over_time_*.png`. Every number: `results.json`.", ""]
+    return "\n".join(lines)
+
+
+def _mc(d: dict[str, float]) -> str:
+    m, ci = d["mean"], d["ci95"]
+    return "n/a" if not np.isfinite(m) else f"{m:.3f} ± {ci:.3f}"
+
+
+def add_track_command(sub) -> None:
+    """Register ``track`` on the vihope-bench sub-parser."""
+    p = sub.add_parser("track", help="tracking benchmark over a suite in tasks/tracking/")
+    p.add_argument("--suite", default="quick", help="suite name (tasks/tracking/NAME.toml) or a .toml path")
+    p.add_argument("--out", default=None, help="report folder (default runs/track_<suite>)")
+    p.add_argument("--filter-config", default=None, help="JSON of PoseFilterConfig fields (tuned on val)")
+    p.add_argument("--no-progress", action="store_true")
+
+    def _run(args: argparse.Namespace) -> int:
+        out = args.out or f"runs/track_{Path(args.suite).stem}"
+        filter_cfg = args.filter_config
+        if filter_cfg is None:
+            from vihope.resources import resource_path
+            try:
+                filter_cfg = str(resource_path("assets", "filter/pose_filter_tuned.json"))
+            except FileNotFoundError:
+                filter_cfg = None
+        results = run_track(args.suite, out, filter_cfg, progress=not args.no_progress)
+        report = (Path(out) / "report.md").read_text()
+        print(report)
+        print(f"report: {Path(out) / 'report.md'}  plots + results.json in {out}/", file=sys.stderr)
+        return 0 if results["methods"] else 1
+
+    p.set_defaults(func=_run)

@@ -1,0 +1,41 @@
+"""``vihope-bench``: speed (perf), estimator latency (latency) and the tracking benchmark (track)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _perf(args: argparse.Namespace) -> int:
+    from vihope_env.bench.perf import run_perf
+
+    print(json.dumps(run_perf(args.peer_python, steps=args.steps, repeats=args.repeats), indent=2))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="vihope-bench", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("perf", help="env.step/s: physics+tactile, full observation, and the peer env")
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--peer-python", default=None,
+                   help="python with gymnasium-robotics + mujoco<=3.11 for the peer (default: this one)")
+    p.set_defaults(func=_perf)
+    for extra in _extra_commands():
+        extra(sub)
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+def _extra_commands():
+    """Sub-commands that live in their own modules (latency, track)."""
+    from vihope_env.bench.latency import add_latency_command
+    from vihope_env.bench.track import add_track_command
+
+    return [add_latency_command, add_track_command]
+
+
+if __name__ == "__main__":
+    sys.exit(main())

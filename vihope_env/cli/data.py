@@ -1,0 +1,42 @@
+"""``vihope-data generate``: roll scripted in-hand trajectories and write ViHOPE training shards."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+
+def main(argv: list[str] | None = None) -> int:
+    from vihope_env.datagen import SCALES, GeneratorConfig, generate_dataset
+
+    parser = argparse.ArgumentParser(prog="vihope-data", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    g = sub.add_parser("generate", help="generate (or resume) a dataset folder")
+    g.add_argument("--out", required=True, help="dataset folder (created; re-run to resume)")
+    g.add_argument("--scale", choices=sorted(SCALES), default="default",
+                   help="trajectory counts: tiny=0.1x, small=0.5x, default, paper=20x (~20K poses/object)")
+    g.add_argument("--objects", nargs="*", default=None, help="object names (default: all 11)")
+    g.add_argument("--workers", type=int, default=2)
+    g.add_argument("--seed", type=int, default=0, help="base trajectory seed")
+    g.add_argument("--frames-per-trajectory", type=int, default=None)
+    g.add_argument("--tactile-resolution", type=int, default=None)
+    g.add_argument("--mask-noise", type=float, default=None)
+    args = parser.parse_args(argv)
+
+    overrides = {k: v for k, v in dict(objects=tuple(args.objects) if args.objects else None,
+                                       base_seed=args.seed,
+                                       frames_per_trajectory=args.frames_per_trajectory,
+                                       tactile_resolution=args.tactile_resolution,
+                                       mask_noise=args.mask_noise).items() if v is not None}
+    config = dataclasses.replace(GeneratorConfig(), **overrides).scaled(SCALES[args.scale])
+    t0 = time.perf_counter()
+    counts = generate_dataset(args.out, config, workers=args.workers)
+    counts["seconds"] = round(time.perf_counter() - t0, 1)
+    print(json.dumps(counts))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
