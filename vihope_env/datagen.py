@@ -222,8 +222,9 @@ def generate_dataset(root: str | os.PathLike, config: GeneratorConfig, workers: 
     root = str(Path(root))
     writer = _open_writer(root, config)
     writer.remove_stale_temp_files()
-    jobs = [j for j in plan_jobs(config) if not writer.is_complete(j.file)]
-    counts: dict[str, int] = {"train": 0, "val": 0, "test": 0, "skipped_shards": 0}
+    plan = plan_jobs(config)
+    jobs = [j for j in plan if not writer.is_complete(j.file)]
+    counts: dict[str, int] = {"train": 0, "val": 0, "test": 0, "skipped_shards": len(plan) - len(jobs)}
     args = [(root, config, j) for j in jobs]
     bar = tqdm(total=len(jobs), desc="shards", disable=not progress)
     split_of = {j.file: j.split for j in jobs}

@@ -1,0 +1,50 @@
+"""vihope-data generate: shards in the estimator's format, splits by seed, resume without duplicates."""
+
+import numpy as np
+import pytest
+
+from vihope.data import read_manifest, read_shard
+from vihope_env.datagen import GeneratorConfig, generate_dataset, object_seeds, plan_jobs
+
+CFG = GeneratorConfig(objects=("gelatin_box",), train_trajectories=2, val_trajectories=1, test_trajectories=1,
+                      frames_per_trajectory=4, n_steps=12, trajectories_per_shard=1, image_size=(64, 64))
+
+
+def test_seeds_are_disjoint_across_splits_and_objects():
+    seen = set()
+    for split in ("train", "val", "test"):
+        for oid in range(11):
+            s = set(object_seeds(split, oid, 50).tolist())
+            assert not (s & seen)
+            seen |= s
+
+
+def test_generate_resume_and_determinism(tmp_path):
+    root = tmp_path / "ds"
+    counts = generate_dataset(root, CFG, workers=1, progress=False)
+    assert counts["train"] > 0 and counts["val"] > 0 and counts["test"] > 0
+    manifest = read_manifest(root)
+    files = sorted(s["file"] for s in manifest["shards"])
+    assert files == sorted(j.file for j in plan_jobs(CFG))
+    a = read_shard(root / files[0])
+    assert a["rgb_crop"].shape[1:] == (64, 64, 3) and a["pose"].shape[1] == 7
+    train = [read_shard(root / f) for f in files if f.startswith("train")]
+    test = [read_shard(root / f) for f in files if f.startswith("test")]
+    train_seeds = set(np.concatenate([t["traj_seed"] for t in train]).tolist())
+    test_seeds = set(np.concatenate([t["traj_seed"] for t in test]).tolist())
+    assert not (train_seeds & test_seeds)
+    # A shard lost to a kill is regenerated, the others are skipped; the result is bit-identical.
+    (root / files[0]).unlink()
+    again = generate_dataset(root, CFG, workers=1, progress=False)
+    assert again["skipped_shards"] == len(files) - 1
+    b = read_shard(root / files[0])
+    for k in a:
+        if isinstance(a[k], np.ndarray):
+            assert np.array_equal(a[k], b[k]), k
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="unknown"):
+        GeneratorConfig(objects=("teapot",))
+    with pytest.raises(ValueError, match="frames_per_trajectory"):
+        GeneratorConfig(frames_per_trajectory=0)
