@@ -34,8 +34,10 @@ def test_filter_suppresses_oracle_flips_in_closed_loop():
     obs, info = env.reset(seed=0)
     raw_flips = filt_flips = 0
     zero = np.zeros(env.action_space.shape, np.float32)
-    for _ in range(40):
+    for t in range(50):
         obs, _, term, trunc, info = env.step(zero)
+        if t < 5:  # a flipped first frame is undone after confirm_frames (4) frames
+            continue
         true_q = info["object_pose"][3:]
         raw_flips += angular_error(true_q, info["pose_estimate_raw"][3:]) > np.pi / 2
         filt_flips += angular_error(true_q, obs["pose_estimate"][3:].astype(float)) > np.pi / 2

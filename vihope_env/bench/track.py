@@ -50,7 +50,7 @@ def _summary(e: FrameErrors) -> dict[str, Any]:
 def _filter_config(path: str | None, dt: float) -> PoseFilterConfig:
     if path is None:
         return PoseFilterConfig(dt=dt)
-    d = json.loads(Path(path).read_text())
+    d = {k: v for k, v in json.loads(Path(path).read_text()).items() if not k.startswith("_")}
     d["dt"] = dt
     return PoseFilterConfig(**d)
 

@@ -33,8 +33,9 @@ def _extra_commands():
     """Sub-commands that live in their own modules (latency, track)."""
     from vihope_env.bench.latency import add_latency_command
     from vihope_env.bench.track import add_track_command
+    from vihope_env.bench.tune import add_tune_command
 
-    return [add_latency_command, add_track_command]
+    return [add_latency_command, add_track_command, add_tune_command]
 
 
 if __name__ == "__main__":

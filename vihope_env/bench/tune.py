@@ -1,0 +1,73 @@
+"""``vihope-bench tune-filter``: choose PoseFilter noise/gating parameters on VALIDATION trajectories.
+
+Never on test: the suite's seeds are replaced by the validation split's. The result is a JSON of
+PoseFilterConfig fields that ``vihope-bench track`` loads from ``assets/filter/pose_filter_tuned.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["tune_on_validation", "add_tune_command", "DEFAULT_GRID"]
+
+DEFAULT_GRID = {
+    "rotation_measurement_noise": [0.04, 0.08, 0.16],
+    "position_measurement_noise": [0.003, 0.006],
+    "gate_deg": [35.0, 50.0, 70.0],
+    "confirm_frames": [3, 5],
+}
+
+
+def tune_on_validation(suite_name: str, method_name: str | None = None, grid: dict | None = None,
+                       progress: bool = True) -> tuple[dict, dict]:
+    """Record the suite's objects on validation seeds, estimate with one method, grid-search the filter.
+
+    Returns (PoseFilterConfig fields, info about the search).
+    """
+    from tqdm import tqdm
+
+    from vihope.filter import PoseFilterConfig, score_filter, tune_filter
+    from vihope_env.bench.rollout import record_trajectories
+    from vihope_env.bench.scoring import make_method, run_on_trajectory
+    from vihope_env.bench.suite import load_suite
+    from vihope_env.sim import SimConfig
+
+    suite = dataclasses.replace(load_suite(suite_name), seed_split="val")
+    specs = [m for m in suite.methods if m.kind != "oracle" and (method_name is None or m.name == method_name)]
+    if not specs:
+        raise ValueError(f"suite {suite.name} has no method {method_name!r} to tune on; "
+                         f"choose from {[m.name for m in suite.methods]}")
+    estimator = make_method(specs[0], suite.objects)
+    bar = tqdm(total=len(suite.objects) * suite.trajectories_per_object, desc="recording (val)", disable=not progress)
+    trajs = record_trajectories(suite, suite.tactile_resolutions[0], bar)
+    bar.close()
+    data = [(t.poses, run_on_trajectory(estimator, t, None)[0], t.symmetry) for t in trajs]
+    base = PoseFilterConfig(dt=SimConfig().timestep * SimConfig().n_substeps)
+    best = tune_filter(data, grid or DEFAULT_GRID, base=base)
+    info = {"suite": suite.name, "method": specs[0].name, "split": "val", "trajectories": len(trajs),
+            "score_default": score_filter(base, data), "score_tuned": score_filter(best, data)}
+    fields = {k: v for k, v in dataclasses.asdict(best).items() if k != "dt"}
+    return fields, info
+
+
+def add_tune_command(sub) -> None:
+    """Register ``tune-filter`` on the vihope-bench sub-parser."""
+    p = sub.add_parser("tune-filter", help="tune the PoseFilter on validation trajectories")
+    p.add_argument("--suite", default="quick")
+    p.add_argument("--method", default=None, help="method of the suite to tune on (default: the first non-oracle)")
+    p.add_argument("--out", default="assets/filter/pose_filter_tuned.json")
+
+    def _run(args: argparse.Namespace) -> int:
+        fields, info = tune_on_validation(args.suite, args.method)
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({**fields, "_tuned_on": info}, indent=1) + "\n")
+        print(json.dumps({"written": str(out), **info}, indent=1))
+        return 0
+
+    p.set_defaults(func=_run)
