@@ -61,12 +61,20 @@ def measure_env(steps: int = 200, repeats: int = 5, **make_kwargs: Any) -> dict[
     return {"steps_per_s": float(np.median(rates)), "ms_per_step": float(1000.0 / np.median(rates))}
 
 
+def default_peer_python() -> str:
+    """``.venv-peer/bin/python`` of the checkout when ``scripts/setup_peer.sh`` made it, else this interpreter."""
+    from pathlib import Path
+
+    peer = Path(__file__).resolve().parents[2] / ".venv-peer" / "bin" / "python"
+    return str(peer) if peer.exists() else sys.executable
+
+
 def measure_peer(python: str | None = None, steps: int = 500, repeats: int = 5) -> dict[str, Any]:
     """Run the peer env in ``python`` (an interpreter with gymnasium-robotics and mujoco <= 3.11).
 
     Returns ``{"available": False, "reason": ...}`` when it cannot be imported there.
     """
-    python = python or sys.executable
+    python = python or default_peer_python()
     code = _PEER_SNIPPET % (PEER_ID, steps, repeats)
     try:
         proc = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=600)
