@@ -1,0 +1,178 @@
+"""Checkpoint files and the inference API: round trip, invalid frames, bad inputs, latency, eval CLI."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from vihope.checkpoint import CHECKPOINT_FORMAT_VERSION, load_checkpoint, model_payload, save_checkpoint
+from vihope.cli.eval import main as eval_main
+from vihope.data.synthetic import make_synthetic_dataset, render_frame, synthetic_objects
+from vihope.estimator import ViHOPE, load_estimator, measure_latency
+from vihope.frame import VisuoTactileFrame
+from vihope.models import ModelConfig, build_model
+from vihope.preprocess import PreprocessConfig
+from vihope.train import TrainConfig, Trainer
+
+PC = PreprocessConfig(crop_size=32, max_depth_points=256, max_tactile_points=64)
+K = np.array([[115.2, 0.0, 31.5], [0.0, 115.2, 31.5], [0.0, 0.0, 1.0]])
+
+
+def _save(path, config: ModelConfig, seed: int = 0):
+    model = build_model(config, seed=seed)
+    model.eval()
+    save_checkpoint(path, model_payload(model, config, PC, {"object_names": ["box"], "symmetries": [{}]}))
+    return model
+
+
+def _frames(n: int = 4) -> list[VisuoTactileFrame]:
+    obj = synthetic_objects()[0]
+    rng = np.random.default_rng(0)
+    out = []
+    for i in range(n):
+        pose = np.array([0.0, 0.01 * i, 0.4, 0.9, 0.1, 0.3, 0.2])
+        pose[3:] /= np.linalg.norm(pose[3:])
+        out.append(render_frame(obj, pose, K, 64, rng, 0.2)[0])
+    return out
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ck") / "vihope.pt"
+    _save(path, ModelConfig())
+    return path
+
+
+def test_round_trip_gives_identical_outputs(ckpt):
+    frames = _frames(2)
+    model = build_model(ModelConfig(), seed=0).eval()
+    direct = ViHOPE(model, ModelConfig(), PC).estimate(frames[0])
+    loaded = ViHOPE.from_checkpoint(ckpt).estimate(frames[0])
+    np.testing.assert_array_equal(direct.position, loaded.position)
+    np.testing.assert_array_equal(direct.quaternion, loaded.quaternion)
+    np.testing.assert_array_equal(direct.voxels, loaded.voxels)
+
+
+def test_estimate_outputs(ckpt):
+    est = load_estimator(ckpt)
+    out = est.estimate(_frames(1)[0])
+    assert out.valid and out.reason == ""
+    assert out.position.shape == (3,) and out.quaternion.shape == (4,)
+    assert out.quaternion[0] >= 0 and np.linalg.norm(out.quaternion) == pytest.approx(1.0)
+    assert out.voxels.shape == (32, 32, 32) and out.voxels.dtype == bool
+    assert out.latent.shape == (128,) and out.centroid.shape == (3,) and out.scale > 0 and out.latency_ms > 0
+    assert est.object_names == ["box"] and est.predicts_pose and est.predicts_shape
+
+
+def test_batch_matches_single(ckpt):
+    est = ViHOPE.from_checkpoint(ckpt)
+    frames = _frames(3)
+    batch = est.estimate_batch(frames)
+    for f, b in zip(frames, batch):
+        s = est.estimate(f)
+        np.testing.assert_allclose(s.position, b.position, atol=1e-5)
+        np.testing.assert_allclose(s.quaternion, b.quaternion, atol=1e-5)
+    assert est.estimate_batch([]) == []
+
+
+def test_invalid_frame_and_bad_inputs(ckpt):
+    est = ViHOPE.from_checkpoint(ckpt)
+    h = w = 64
+    empty = VisuoTactileFrame(np.zeros((h, w, 3), np.uint8), np.zeros((h, w), np.float32), np.zeros((h, w), bool), K)
+    out = est.estimate(empty)
+    assert not out.valid and "points" in out.reason
+    few = VisuoTactileFrame(empty.rgb, empty.depth, empty.mask, K, np.full((2, 3), 0.4, np.float32))
+    assert not est.estimate(few).valid
+    with pytest.raises(ValueError, match="VisuoTactileFrame"):
+        est.estimate(np.zeros((64, 64, 3)))
+    with pytest.raises(ValueError, match="intrinsics"):
+        VisuoTactileFrame(empty.rgb, empty.depth, empty.mask, np.full((3, 3), np.nan))
+    with pytest.raises(TypeError):
+        load_estimator(ckpt, colour="red")
+    with pytest.raises(ValueError, match="num_threads"):
+        ViHOPE.from_checkpoint(ckpt, num_threads=0)
+
+
+def test_checkpoint_errors(ckpt, tmp_path):
+    raw = ckpt.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(raw[:-100])
+    with pytest.raises(ValueError, match="truncated"):
+        ViHOPE.from_checkpoint(tmp_path / "trunc.pt")
+    flipped = bytearray(raw)
+    flipped[-50] ^= 0xFF
+    (tmp_path / "flip.pt").write_bytes(bytes(flipped))
+    with pytest.raises(ValueError, match="corrupted"):
+        load_checkpoint(tmp_path / "flip.pt")
+    first, rest = raw.split(b"\n", 1)
+    header, payload = rest.split(b"\n", 1)
+    h = json.loads(header)
+    h["format_version"] = CHECKPOINT_FORMAT_VERSION + 1
+    (tmp_path / "v2.pt").write_bytes(first + b"\n" + json.dumps(h).encode() + b"\n" + payload)
+    with pytest.raises(ValueError, match="format_version 2.*v2.pt|v2.pt.*format_version 2"):
+        ViHOPE.from_checkpoint(tmp_path / "v2.pt")
+    torch.save({"a": 1}, tmp_path / "plain.pt")
+    with pytest.raises(ValueError, match="not a ViHOPE checkpoint"):
+        ViHOPE.from_checkpoint(tmp_path / "plain.pt")
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        ViHOPE.from_checkpoint(tmp_path / "missing.pt")
+    save_checkpoint(tmp_path / "nomodel.pt", {"metadata": {}})
+    with pytest.raises(ValueError, match="model_config"):
+        ViHOPE.from_checkpoint(tmp_path / "nomodel.pt")
+
+
+def test_default_checkpoint_resolves_or_names_the_path():
+    try:
+        est = ViHOPE.from_checkpoint()
+    except FileNotFoundError as e:
+        assert "checkpoints/vihope_default.pt" in str(e)
+    else:
+        assert est.predicts_pose
+
+
+def test_shape_only_model_gives_invalid_pose_with_voxels(tmp_path):
+    path = tmp_path / "vc.pt"
+    _save(path, ModelConfig(kind="voxel_cnn"))
+    out = load_estimator(path).estimate(_frames(1)[0])
+    assert not out.valid and "shape only" in out.reason and out.voxels.shape == (32, 32, 32)
+
+
+@pytest.mark.parametrize("kind", ["vita", "densefusion"])
+def test_baseline_checkpoints_load_generically(tmp_path, kind):
+    path = tmp_path / f"{kind}.pt"
+    _save(path, ModelConfig(kind=kind))
+    out = load_estimator(path).estimate(_frames(1)[0])
+    assert out.valid and out.voxels is None and out.quaternion[0] >= 0
+
+
+def test_measure_latency(ckpt):
+    res = measure_latency(ViHOPE.from_checkpoint(ckpt), _frames(4), n=5, warmup=1)
+    assert set(res) >= {"median_ms_batch1", "throughput_fps_batch_B", "batch_size"}
+    assert res["median_ms_batch1"] > 0 and res["throughput_fps_batch_B"] > 0 and res["batch_size"] == 4
+    with pytest.raises(ValueError, match="at least one frame"):
+        measure_latency(ViHOPE.from_checkpoint(ckpt), [])
+
+
+@pytest.mark.slow
+def test_latency_budget_batch1(ckpt):
+    """The paper runs at 11.2 ms per frame; on a quiet 2-core CPU with 1 thread we should be close."""
+    torch.set_num_threads(1)
+    res = measure_latency(ViHOPE.from_checkpoint(ckpt), _frames(8), n=100)
+    assert res["median_ms_batch1"] < 25.0, res
+
+
+def test_eval_cli_writes_tables(tmp_path, capsys):
+    root = make_synthetic_dataset(tmp_path / "data", {"train": 2, "val": 1, "test": 1}, frames_per_trajectory=3)
+    tc = TrainConfig(ae_epochs=1, gan_epochs=1, pose_epochs=1, e2e_epochs=0, batch_size=8, samples_per_epoch=16,
+                     val_samples=8)
+    Trainer(ModelConfig(), tc, root, tmp_path / "v", progress=False).run()
+    Trainer(ModelConfig(kind="voxel_cnn"), tc, root, tmp_path / "c", progress=False).run()
+    rc = eval_main(["--data", str(root), "--out", str(tmp_path / "rep"), "--tactile-sweep", "0,10",
+                    "--checkpoint", str(tmp_path / "v" / "model.pt"), str(tmp_path / "c" / "model.pt")])
+    assert rc == 0
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "Table I" in text and "Watkins-Valls-style" in text and "Table II" in text and "±" in text
+    assert (tmp_path / "rep" / "occlusion_position.png").stat().st_size > 0
+    res = json.loads((tmp_path / "rep" / "results.json").read_text())
+    assert res["methods"][0]["name"] == "ViHOPE" and "0" in res["methods"][0]["tactile_sweep"]
+    assert eval_main(["--data", str(root), "--out", str(tmp_path / "r2"), "--checkpoint", "nope.pt"]) == 2

@@ -1,0 +1,122 @@
+"""Training: stage plans, frozen modules, a tiny run that lowers the losses, logs, checkpoints, resume, CLI."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from vihope.cli.train import main as train_main
+from vihope.data.dataset import VisuoTactileDataset
+from vihope.data.synthetic import make_synthetic_dataset
+from vihope.models import ModelConfig, build_model
+from vihope.train import TrainConfig, Trainer, plan_stages, preset
+from vihope.train.stages import Stage, configure_stage, train_step
+
+TINY = TrainConfig(ae_epochs=4, gan_epochs=1, pose_epochs=4, e2e_epochs=1, batch_size=16, samples_per_epoch=96,
+                   val_samples=16)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return make_synthetic_dataset(tmp_path_factory.mktemp("syn"), {"train": 3, "val": 1, "test": 1},
+                                  frames_per_trajectory=4)
+
+
+@pytest.fixture(scope="module")
+def trained(root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    trainer = Trainer(ModelConfig(), TINY, root, out, progress=False, threads=1)
+    trainer.run()
+    return out, trainer
+
+
+def test_stage_plans():
+    tc = preset("tiny")
+    assert [s.name for s in plan_stages(ModelConfig(), tc)] == ["ae", "gan", "pose", "e2e"]
+    assert [s.name for s in plan_stages(ModelConfig(no_shape_completion=True), tc)] == ["ae", "pose", "e2e"]
+    assert [s.name for s in plan_stages(ModelConfig(kind="vita"), tc)] == ["direct"]
+    assert [s.name for s in plan_stages(ModelConfig(kind="voxel_cnn"), tc)] == ["completion"]
+    lrs = {s.name: s.lr for s in plan_stages(ModelConfig(), TrainConfig())}
+    assert lrs == {"ae": 1e-3, "gan": 5e-4, "pose": 1e-3, "e2e": 5e-5}
+
+
+def test_frozen_modules_do_not_change(root):
+    ds = VisuoTactileDataset(root, "train")
+    model = build_model(ModelConfig())
+    g = torch.Generator().manual_seed(0)
+    opts = configure_stage(model, Stage("gan", 1, 5e-4))
+    assert set(opts) == {"g", "d"}
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    train_step(model, "gan", ds.batch(torch.arange(8)), opts, ds.library, TINY, g)
+    after = model.state_dict()
+    for name in before:
+        changed = not torch.equal(before[name], after[name])
+        frozen = name.startswith(("encoder.", "decoder.", "heads."))
+        assert changed != frozen or "num_batches" in name or not before[name].is_floating_point(), name
+
+
+def test_tiny_run_lowers_the_losses_and_writes_logs(trained):
+    out, trainer = trained
+    hist = trainer.history
+    ae = [r["jaccard"] for r in hist if r["stage"] == "ae"]
+    pose = [r["point"] for r in hist if r["stage"] == "pose"]
+    assert ae[-1] < ae[0] - 0.02, ae
+    assert pose[-1] < pose[0], pose
+    assert len(hist) == 10 and hist[-1]["stage"] == "e2e"
+    assert "val_position_cm" in hist[-1] and "val_iou" in hist[-1]
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert len(rows) == 10 and rows[0]["stage"] == "ae"
+    assert json.loads((out / "metrics.json").read_text())[-1]["epoch"] == 10
+    assert (out / "model.pt").stat().st_size < 20e6
+
+
+def test_resume_matches_uninterrupted_run(root, tmp_path):
+    tc = TrainConfig(ae_epochs=1, gan_epochs=1, pose_epochs=2, e2e_epochs=0, batch_size=8, samples_per_epoch=16,
+                     val_samples=8)
+    full = Trainer(ModelConfig(), tc, root, tmp_path / "full", progress=False)
+    full.run()
+    part = Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False)
+    part.run(stop_after=3)                                 # "killed" in the middle of the pose stage
+    assert len(part.history) == 3
+    resumed = Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False)
+    resumed.run(resume=True)
+    assert len(resumed.history) == 4
+    for (k, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b), k
+    with pytest.raises(FileExistsError, match="resume"):
+        Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False).run()
+    other = TrainConfig(ae_epochs=2, batch_size=8, samples_per_epoch=16)
+    with pytest.raises(ValueError, match="another model/train config"):
+        Trainer(ModelConfig(), other, root, tmp_path / "part", progress=False).run(resume=True)
+
+
+@pytest.mark.parametrize("kind", ["vita", "densefusion", "voxel_cnn"])
+def test_baselines_train(root, tmp_path, kind):
+    tc = TrainConfig(ae_epochs=1, gan_epochs=0, pose_epochs=1, e2e_epochs=0, batch_size=8, samples_per_epoch=16,
+                     val_samples=8)
+    last = Trainer(ModelConfig(kind=kind), tc, root, tmp_path, progress=False).run()
+    assert last["stage"] == ("completion" if kind == "voxel_cnn" else "direct")
+    assert ("val_iou" in last) == (kind == "voxel_cnn")
+
+
+def test_train_config_validation():
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(batch_size=1)
+    with pytest.raises(ValueError, match="lr_gan"):
+        TrainConfig(lr_gan=0.0)
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("huge")
+    assert TrainConfig.from_dict(TINY.to_dict()) == TINY
+
+
+def test_cli(root, tmp_path, capsys):
+    rc = train_main(["--data", str(root), "--out", str(tmp_path / "r"), "--preset", "tiny", "--ablation", "no_tactile",
+                     "--ae-epochs", "1", "--gan-epochs", "1", "--pose-epochs", "1", "--e2e-epochs", "0",
+                     "--samples-per-epoch", "16", "--no-progress", "--export", str(tmp_path / "exp" / "m.pt")])
+    assert rc == 0 and (tmp_path / "exp" / "m.pt").exists()
+    assert "vihope-no_tactile" in capsys.readouterr().out
+    assert train_main(["--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x"), "--no-progress"]) == 2
+    assert "no dataset manifest" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_main(["--data", str(root), "--out", str(tmp_path / "y"), "--ablation", "no_hands"])

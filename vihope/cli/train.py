@@ -1,0 +1,82 @@
+"""``vihope-train``: train ViHOPE (four stages), an ablation or a baseline on a dataset folder.
+
+Examples::
+
+    vihope-train --data data/ --out runs/vihope --preset default
+    vihope-train --data data/ --out runs/no_tactile --ablation no_tactile
+    vihope-train --data data/ --out runs/vita --model vita
+    vihope-train --data data/ --out runs/vihope --resume          # continue after the last epoch
+    vihope-train --data data/ --out runs/vihope --export assets/checkpoints/vihope_default.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+from pathlib import Path
+
+from vihope.models import ABLATIONS, MODEL_KINDS, ModelConfig
+from vihope.train.config import PRESETS, preset
+from vihope.train.trainer import Trainer
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``vihope-train``."""
+    p = argparse.ArgumentParser(prog="vihope-train", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="dataset folder (manifest.json, objects.npz, shards)")
+    p.add_argument("--out", required=True, help="output folder (checkpoint.pt, model.pt, metrics.csv/json)")
+    p.add_argument("--preset", default="default", choices=sorted(PRESETS), help="epochs/batching preset")
+    p.add_argument("--model", default="vihope", choices=MODEL_KINDS, help="network kind")
+    p.add_argument("--ablation", action="append", default=[], choices=ABLATIONS,
+                   help="ablation switch (repeatable); no_tactile also applies to baselines")
+    p.add_argument("--objects", default=None, help="comma-separated object names to train on (held-out split)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out after its last complete epoch")
+    p.add_argument("--seed", type=int, default=None, help="training seed (default: the preset's, 0)")
+    for stage in ("ae", "gan", "pose", "e2e"):
+        p.add_argument(f"--{stage}-epochs", type=int, default=None, help=f"override the {stage} stage's epochs")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--samples-per-epoch", type=int, default=None)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest on a shared 2-core CPU)")
+    p.add_argument("--resnet34-weights", default=None, help="local torchvision ResNet-34 state dict (needs torchvision)")
+    p.add_argument("--export", default=None, help="copy the final model.pt to this path when training ends")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    overrides = {k: v for k, v in {"ae_epochs": args.ae_epochs, "gan_epochs": args.gan_epochs,
+                                   "pose_epochs": args.pose_epochs, "e2e_epochs": args.e2e_epochs,
+                                   "batch_size": args.batch_size, "samples_per_epoch": args.samples_per_epoch,
+                                   "seed": args.seed}.items() if v is not None}
+    try:
+        train_config = preset(args.preset, **overrides)
+        model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,
+                                   **{a: True for a in args.ablation})
+        objects = None if args.objects is None else [o.strip() for o in args.objects.split(",") if o.strip()]
+        trainer = Trainer(model_config, train_config, args.data, args.out, objects=objects,
+                          command="vihope-train " + " ".join(argv if argv is not None else sys.argv[1:]),
+                          progress=not args.no_progress, threads=args.threads)
+        final = trainer.run(resume=args.resume)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        print(f"vihope-train: error: {e}", file=sys.stderr)
+        return 2
+    if args.export:
+        dest = Path(args.export)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_name(f".{dest.name}.tmp")
+        shutil.copyfile(Path(args.out) / "model.pt", tmp)
+        os.replace(tmp, dest)
+        print(f"exported {dest}")
+    print(f"done: {model_config.name} -> {Path(args.out) / 'model.pt'}; last epoch: {final}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,166 @@
+"""``VisuoTactileDataset``: one split of a dataset folder, in memory, with complete-shape targets.
+
+Loading reads every complete shard of the split (the manifest's list), keeps the chosen objects,
+computes each sample's partial-cloud normalisation ``(mu^p, sigma^p)`` for the chosen modalities
+(the same function the model uses), drops samples with fewer than ``MIN_POINTS`` usable points,
+and caches the complete-shape voxels ``V^c`` bit-packed (4 KiB per sample at 32^3).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from vihope.data.library import ObjectLibrary
+from vihope.data.manifest import read_manifest
+from vihope.data.shards import SPLITS, read_shard
+from vihope.data.splits import check_disjoint_seeds, resolve_object_ids
+from vihope.data.targets import complete_voxels
+from vihope.models.inputs import partial_cloud
+from vihope.preprocess import PreprocessConfig
+from vihope.voxels import VoxelConfig
+
+__all__ = ["VisuoTactileDataset", "TENSOR_KEYS"]
+
+#: Per-sample keys returned by :meth:`VisuoTactileDataset.batch` (plus ``complete_voxels`` with targets).
+TENSOR_KEYS = ("rgb_crop", "depth_points", "depth_count", "tactile_points", "tactile_count", "crop_box", "K",
+               "pose", "object_id", "occlusion", "n_tactile", "traj_seed", "frame_index", "mu", "sigma")
+_CHUNK = 64
+
+
+class VisuoTactileDataset(Dataset):
+    """One split of a dataset folder as tensors.
+
+    Args:
+        root: dataset folder (``manifest.json``, ``objects.npz``, shards).
+        split: "train" | "val" | "test".
+        objects: names or ids to keep (held-out-object splits: train on some, test on others);
+            None = all.
+        use_depth, use_tactile: which modalities form the partial cloud (match the model's config).
+        voxel: the occupancy grid of the targets.
+        tactile_limit: keep at most this many tactile points per sample (a fixed random subset
+            drawn with ``seed``; for the tactile-resolution study), None = all.
+        seed: seed of that subset.
+        compute_targets: cache ``V^c`` (turn off for pose-only evaluation).
+        max_target_points: cap on the object samples used for ``V^c`` (None = all).
+    """
+
+    def __init__(self, root: str | os.PathLike, split: str, objects: Iterable[str | int] | None = None, *,
+                 use_depth: bool = True, use_tactile: bool = True, voxel: VoxelConfig = VoxelConfig(),
+                 tactile_limit: int | None = None, seed: int = 0, compute_targets: bool = True,
+                 max_target_points: int | None = None) -> None:
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        if not (use_depth or use_tactile):
+            raise ValueError("use_depth and use_tactile are both False: the partial cloud would be empty")
+        if tactile_limit is not None and tactile_limit < 0:
+            raise ValueError(f"tactile_limit must be >= 0 or None, got {tactile_limit}")
+        self.root = Path(root)
+        self.split = split
+        self.manifest = read_manifest(self.root)
+        self.object_names: list[str] = list(self.manifest["object_names"])
+        self.preprocess_config = PreprocessConfig.from_dict(self.manifest["preprocess_config"])
+        self.voxel = voxel
+        self.use_depth, self.use_tactile = use_depth, use_tactile
+        self.object_ids = resolve_object_ids(self.object_names, objects)
+        self.library = ObjectLibrary.load(self.root, max_target_points)
+        self._check_splits()
+        arrays = self._load_shards()
+        if tactile_limit is not None:
+            _limit_tactile(arrays, tactile_limit, np.random.default_rng(seed))
+        self.data: dict[str, torch.Tensor] = {k: torch.from_numpy(np.ascontiguousarray(arrays[k]))
+                                              for k in TENSOR_KEYS if k in arrays}
+        self.n_loaded = int(self.data["object_id"].shape[0]) if self.data else 0
+        self._normalise_and_filter()
+        self._packed: np.ndarray | None = self._compute_targets() if compute_targets else None
+
+    # ----------------------------------------------------------------- loading
+    def _check_splits(self) -> None:
+        seeds: dict[str, set[int]] = {s: set() for s in SPLITS}
+        for e in self.manifest["shards"]:
+            seeds[e["split"]].update(e.get("traj_seeds", []))
+        check_disjoint_seeds({k: np.array(sorted(v), dtype=np.int64) for k, v in seeds.items()})
+
+    def _load_shards(self) -> dict[str, np.ndarray]:
+        parts: dict[str, list[np.ndarray]] = {}
+        keep_ids = set(self.object_ids)
+        for entry in self.manifest["shards"]:
+            if entry["split"] != self.split or not keep_ids.intersection(entry.get("object_ids", keep_ids)):
+                continue
+            shard = read_shard(self.root / entry["file"])
+            if shard["split"] != self.split:
+                raise ValueError(f"shard {entry['file']} says split {shard['split']!r}, the manifest {self.split!r}")
+            keep = np.isin(shard["object_id"], self.object_ids)
+            for key in TENSOR_KEYS:
+                if key in shard:
+                    parts.setdefault(key, []).append(shard[key][keep])
+        if not parts:
+            raise ValueError(f"dataset {self.root} has no complete {self.split!r} shards for objects "
+                             f"{[self.object_names[i] for i in self.object_ids]}; generate them first")
+        return {k: np.concatenate(v, axis=0) for k, v in parts.items()}
+
+    def _normalise_and_filter(self) -> None:
+        n = self.n_loaded
+        mu, sigma, usable = torch.zeros(n, 3), torch.zeros(n), torch.zeros(n, dtype=torch.bool)
+        for s in range(0, n, 1024):
+            sl = slice(s, s + 1024)
+            cloud = partial_cloud({k: self.data[k][sl] for k in ("depth_points", "depth_count", "tactile_points",
+                                                                 "tactile_count")}, self.use_depth, self.use_tactile)
+            mu[sl], sigma[sl], usable[sl] = cloud.mu, cloud.sigma, cloud.usable
+        self.data["mu"], self.data["sigma"] = mu, sigma
+        self.n_dropped = int((~usable).sum())
+        if self.n_dropped:
+            self.data = {k: v[usable] for k, v in self.data.items()}
+        if len(self) == 0:
+            raise ValueError(f"every {self.split!r} sample of {self.root} has fewer than the minimum number of "
+                             "partial-cloud points for the chosen modalities")
+
+    def _compute_targets(self) -> np.ndarray:
+        r = self.voxel.resolution
+        packed = np.empty((len(self), (r ** 3 + 7) // 8), dtype=np.uint8)
+        for s in range(0, len(self), _CHUNK):
+            sl = slice(s, s + _CHUNK)
+            v = complete_voxels(self.library, self.data["object_id"][sl], self.data["pose"][sl],
+                                self.data["mu"][sl], self.data["sigma"][sl], self.voxel)
+            packed[sl] = np.packbits(v.bool().reshape(v.shape[0], -1).numpy(), axis=1)
+        return packed
+
+    # ----------------------------------------------------------------- access
+    def __len__(self) -> int:
+        return int(self.data["object_id"].shape[0])
+
+    def batch(self, indices: Sequence[int] | torch.Tensor | np.ndarray) -> dict[str, torch.Tensor]:
+        """Vectorised samples ``indices`` as a dict of stacked tensors (``complete_voxels (B,R,R,R)`` bool)."""
+        idx = torch.as_tensor(np.asarray(indices), dtype=torch.long)
+        out = {k: v[idx] for k, v in self.data.items()}
+        if self._packed is not None:
+            r = self.voxel.resolution
+            bits = np.unpackbits(self._packed[idx.numpy()], axis=1, count=r ** 3)
+            out["complete_voxels"] = torch.from_numpy(bits.astype(bool)).reshape(-1, r, r, r)
+        return out
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        if not -len(self) <= int(i) < len(self):
+            raise IndexError(f"index {i} out of range for a dataset of {len(self)} samples")
+        return {k: v[0] for k, v in self.batch([int(i) % len(self)]).items()}
+
+    @property
+    def has_targets(self) -> bool:
+        """Whether ``complete_voxels`` are cached."""
+        return self._packed is not None
+
+
+def _limit_tactile(arrays: dict[str, np.ndarray], limit: int, rng: np.random.Generator) -> None:
+    """Keep a random subset of at most ``limit`` tactile points per sample (in place)."""
+    pts, cnt = arrays["tactile_points"], arrays["tactile_count"]
+    for i in np.flatnonzero(cnt > limit):
+        keep = np.sort(rng.choice(int(cnt[i]), size=limit, replace=False))
+        row = np.zeros_like(pts[i])
+        row[:limit] = pts[i][keep]
+        pts[i] = row
+    arrays["tactile_count"] = np.minimum(cnt, limit).astype(np.int32)

@@ -1,0 +1,80 @@
+"""The object library of a dataset folder: per-object points for targets and losses, and symmetry.
+
+Loaded from ``objects.npz`` + the manifest: ``target_points`` (surface + interior samples, for the
+complete-shape voxels), ``model_points`` (for the ADD / ADD-S point-cloud loss) and which objects
+use ADD-S (symmetric and not ``near_symmetric``: near-symmetric objects keep ADD, since their
+appearance disambiguates them).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vihope.data.manifest import OBJECTS_NAME, read_manifest, read_objects
+from vihope.symmetry import Symmetry
+
+__all__ = ["ObjectLibrary"]
+
+
+def _even_subset(points: np.ndarray, n: int) -> np.ndarray:
+    if points.shape[0] <= n:
+        return points
+    return points[np.floor(np.arange(n) * (points.shape[0] / n)).astype(np.int64)]
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectLibrary:
+    """Per-object tensors, indexed by ``object_id``.
+
+    Attributes:
+        names: object names. symmetries: their :class:`Symmetry`.
+        target_points: ``(O, Nt, 3)`` float32 object-frame surface + interior samples (m); objects
+            with fewer samples are padded by repeating their first point (harmless for binning).
+        model_points: ``(O, M, 3)`` float32 object-frame model points for ADD (``M`` = the
+            smallest count over objects; others are evenly subsampled).
+        use_add_s: ``(O,)`` bool, symmetric and not near-symmetric.
+    """
+
+    names: tuple[str, ...]
+    symmetries: tuple[Symmetry, ...]
+    target_points: torch.Tensor
+    model_points: torch.Tensor
+    use_add_s: torch.Tensor
+
+    @staticmethod
+    def load(root: str | os.PathLike, max_target_points: int | None = None) -> "ObjectLibrary":
+        """Read ``<root>/objects.npz`` and the manifest's symmetries.
+
+        Args:
+            max_target_points: cap on surface + interior samples per object (evenly subsampled), or None.
+        """
+        root = Path(root)
+        manifest = read_manifest(root)
+        names, objs = read_objects(root / OBJECTS_NAME)
+        if names != list(manifest["object_names"]):
+            raise ValueError(f"{root / OBJECTS_NAME} lists objects {names}, the manifest {manifest['object_names']}")
+        syms = tuple(Symmetry.from_dict(s) for s in manifest["symmetries"])
+        return ObjectLibrary.from_arrays(names, syms, objs, max_target_points)
+
+    @staticmethod
+    def from_arrays(names: list[str], symmetries: tuple[Symmetry, ...], objs: list[dict[str, np.ndarray]],
+                    max_target_points: int | None = None) -> "ObjectLibrary":
+        """Build from ``[{surface_points, interior_points, model_points}]`` per object."""
+        targets = []
+        for o in objs:
+            t = np.concatenate([o["surface_points"], o["interior_points"]], axis=0).astype(np.float32)
+            targets.append(_even_subset(t, max_target_points) if max_target_points else t)
+        nt = max(t.shape[0] for t in targets)
+        padded = np.stack([np.concatenate([t, np.repeat(t[:1], nt - t.shape[0], axis=0)]) for t in targets])
+        m = min(o["model_points"].shape[0] for o in objs)
+        model = np.stack([_even_subset(np.asarray(o["model_points"], np.float32), m) for o in objs])
+        add_s = torch.tensor([s.is_symmetric and not s.near_symmetric for s in symmetries], dtype=torch.bool)
+        return ObjectLibrary(tuple(names), tuple(symmetries), torch.from_numpy(padded), torch.from_numpy(model), add_s)
+
+    def __len__(self) -> int:
+        return len(self.names)

@@ -1,0 +1,203 @@
+"""Inference API: ``ViHOPE.from_checkpoint(path).estimate(frame) -> PoseEstimate``, for any model kind.
+
+The same class serves ViHOPE, its ablations and the baselines (the checkpoint's model config says
+which network to build), so benchmarks load any checkpoint with :func:`load_estimator`.
+
+Example::
+
+    est = ViHOPE.from_checkpoint()            # the shipped assets/checkpoints/vihope_default.pt
+    out = est.estimate(frame)                 # PoseEstimate: position (m), canonical wxyz, voxels, latent
+    if not out.valid:
+        print(out.reason)                     # e.g. too few partial-cloud points
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from vihope.checkpoint import load_model
+from vihope.frame import PoseEstimate, VisuoTactileFrame
+from vihope.models import ModelConfig
+from vihope.models.fusion import fuse_batchnorm
+from vihope.models.inputs import MIN_POINTS
+from vihope.preprocess import PreprocessConfig, preprocess_frame
+from vihope.resources import resource_path
+from vihope.symmetry import Symmetry
+
+__all__ = ["ViHOPE", "load_estimator", "measure_latency", "DEFAULT_CHECKPOINT"]
+
+#: The shipped checkpoint, relative to ``assets/``.
+DEFAULT_CHECKPOINT = "checkpoints/vihope_default.pt"
+
+_BATCH_KEYS = ("rgb_crop", "depth_points", "depth_count", "tactile_points", "tactile_count", "crop_box")
+
+
+class ViHOPE:
+    """A trained estimator (ViHOPE or a baseline) behind ``estimate(frame)``.
+
+    Args:
+        model: the network (eval mode is set here; inference runs a copy with BatchNorm folded in).
+        model_config, preprocess_config: from the checkpoint.
+        metadata: training metadata (object names, symmetries, metrics, command).
+        device: torch device for inference.
+        num_threads: ``torch.set_num_threads`` (a process-wide setting) when given; 1 is fastest
+            at batch 1 on a small CPU.
+        decode_voxels: decode the completed voxels into ``PoseEstimate.voxels`` (about 2 ms of the
+            batch-1 time); the pose does not depend on them.
+    """
+
+    def __init__(self, model: nn.Module, model_config: ModelConfig, preprocess_config: PreprocessConfig,
+                 metadata: dict | None = None, device: str | torch.device = "cpu", num_threads: int | None = None,
+                 decode_voxels: bool = True) -> None:
+        if num_threads is not None:
+            if not isinstance(num_threads, int) or num_threads < 1:
+                raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
+            torch.set_num_threads(num_threads)
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self._net = fuse_batchnorm(self.model)  # same outputs, ~10 % faster at batch 1
+        self.model_config = model_config
+        self.preprocess_config = preprocess_config
+        self.metadata = dict(metadata or {})
+        self.decode_voxels = bool(decode_voxels) and model_config.predicts_shape
+        self.name = model_config.name
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
+                        num_threads: int | None = None, decode_voxels: bool = True) -> "ViHOPE":
+        """Load a checkpoint; ``None`` = the shipped ``assets/checkpoints/vihope_default.pt``.
+
+        Raises:
+            FileNotFoundError: the file (or the shipped checkpoint) does not exist.
+            ValueError: not a checkpoint, another format version, truncated or corrupted.
+        """
+        if path is None:
+            path = resource_path("assets", DEFAULT_CHECKPOINT)
+        model, mc, pc, meta = load_model(path, device)
+        return cls(model, mc, pc, meta, device, num_threads, decode_voxels)
+
+    # ------------------------------------------------------------ info
+    @property
+    def predicts_pose(self) -> bool:
+        """False for completion-only models (their estimates are invalid, with voxels)."""
+        return self.model_config.predicts_pose
+
+    @property
+    def predicts_shape(self) -> bool:
+        """True when estimates carry completed voxels."""
+        return self.model_config.predicts_shape
+
+    @property
+    def object_names(self) -> list[str]:
+        """Objects of the training data (may be empty for hand-built estimators)."""
+        return list(self.metadata.get("object_names", []))
+
+    @property
+    def symmetries(self) -> dict[str, Symmetry]:
+        """Symmetry metadata of the training objects, by name."""
+        return {n: Symmetry.from_dict(s) for n, s in zip(self.object_names, self.metadata.get("symmetries", []))}
+
+    def reset(self) -> None:
+        """No state between frames (present for the tracker interface)."""
+
+    # ------------------------------------------------------------ inference
+    def _batch(self, frames: Sequence[VisuoTactileFrame]) -> dict[str, torch.Tensor]:
+        rows = []
+        for f in frames:
+            if not isinstance(f, VisuoTactileFrame):
+                raise ValueError(f"estimate expects VisuoTactileFrame objects, got {type(f).__name__}")
+            rows.append(preprocess_frame(f, self.preprocess_config))
+        batch = {k: torch.from_numpy(np.stack([r[k] for r in rows])).to(self.device) for k in _BATCH_KEYS}
+        batch["K"] = torch.from_numpy(np.stack([f.K for f in frames]).astype(np.float32)).to(self.device)
+        return batch
+
+    def _invalid_reason(self, depth_count: int, tactile_count: int) -> str:
+        cfg = self.model_config
+        d = depth_count if cfg.use_depth else 0
+        t = tactile_count if cfg.use_tactile else 0
+        if d + t >= MIN_POINTS:
+            return ""
+        return (f"only {d + t} partial-cloud points (depth {d}{'' if cfg.use_depth else ' (unused)'}, tactile {t}"
+                f"{'' if cfg.use_tactile else ' (unused)'}); need at least {MIN_POINTS}: the object is hidden "
+                "(empty mask or no depth) and barely touched")
+
+    def estimate_batch(self, frames: Sequence[VisuoTactileFrame]) -> list[PoseEstimate]:
+        """Estimates for several frames in one forward pass (``latency_ms`` = batch time / batch size)."""
+        frames = list(frames)
+        if not frames:
+            return []
+        t0 = time.perf_counter()
+        batch = self._batch(frames)
+        with torch.inference_mode():
+            out = self._net(batch, decode=self.decode_voxels)
+        pos = out["position"].double().cpu().numpy() if "position" in out else None
+        quat = out["quaternion"].double().cpu().numpy() if "quaternion" in out else None
+        vox = (out["voxel_logits"] > 0).cpu().numpy() if "voxel_logits" in out else None
+        latent = out["latent"].float().cpu().numpy() if "latent" in out else None
+        mu, sigma = out["mu"].double().cpu().numpy(), out["sigma"].double().cpu().numpy()
+        dc, tc = batch["depth_count"].cpu().numpy(), batch["tactile_count"].cpu().numpy()
+        ms = (time.perf_counter() - t0) * 1e3 / len(frames)
+        results = []
+        for i in range(len(frames)):
+            reason = self._invalid_reason(int(dc[i]), int(tc[i]))
+            if reason:
+                results.append(PoseEstimate.invalid(reason, latency_ms=ms))
+                continue
+            extras = dict(latency_ms=ms, voxels=None if vox is None else vox[i],
+                          latent=None if latent is None else latent[i], centroid=mu[i], scale=float(sigma[i]))
+            if pos is None:
+                results.append(PoseEstimate(mu[i], np.array([1.0, 0.0, 0.0, 0.0]), valid=False,
+                                            reason=f"model kind {self.model_config.kind!r} predicts shape only",
+                                            **extras))
+                continue
+            q = quat[i] / np.linalg.norm(quat[i])
+            q = -q if q[0] < 0 else q
+            results.append(PoseEstimate(pos[i], q, **extras))
+        return results
+
+    def estimate(self, frame: VisuoTactileFrame) -> PoseEstimate:
+        """Pose (and completed shape) of one frame; too few points gives ``valid=False`` with a reason."""
+        return self.estimate_batch([frame])[0]
+
+
+def load_estimator(path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
+                   num_threads: int | None = None, decode_voxels: bool = True) -> ViHOPE:
+    """Any checkpoint written by ``vihope-train`` as an estimator (see :meth:`ViHOPE.from_checkpoint`)."""
+    return ViHOPE.from_checkpoint(path, device=device, num_threads=num_threads, decode_voxels=decode_voxels)
+
+
+def measure_latency(estimator: ViHOPE, frames: Sequence[VisuoTactileFrame], n: int = 100, warmup: int = 5) -> dict:
+    """Batch-1 latency and batch throughput of ``estimator`` on ``frames`` (wall time of ``estimate``).
+
+    Returns:
+        ``median_ms_batch1``, ``p90_ms_batch1`` (over ``n`` calls cycling through the frames),
+        ``throughput_fps_batch_B`` (frames/s of ``estimate_batch`` on all frames, median of repeats),
+        ``batch_size`` (B), ``n``, ``torch_threads``.
+    """
+    frames = list(frames)
+    if not frames:
+        raise ValueError("measure_latency needs at least one frame")
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    for i in range(warmup):
+        estimator.estimate(frames[i % len(frames)])
+    times = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        estimator.estimate(frames[i % len(frames)])
+        times.append((time.perf_counter() - t0) * 1e3)
+    estimator.estimate_batch(frames)
+    batch_times = []
+    for _ in range(max(3, n // 10)):
+        t0 = time.perf_counter()
+        estimator.estimate_batch(frames)
+        batch_times.append(time.perf_counter() - t0)
+    return {"median_ms_batch1": float(np.median(times)), "p90_ms_batch1": float(np.percentile(times, 90)),
+            "throughput_fps_batch_B": float(len(frames) / np.median(batch_times)), "batch_size": len(frames),
+            "n": n, "torch_threads": torch.get_num_threads()}

@@ -1,0 +1,159 @@
+"""One frozen config for every model: ViHOPE (with the paper's ablation switches) and the baselines.
+
+``kind``:
+
+- ``"vihope"``: voxel autoencoder + image encoder + latent cGAN + pose MLPs (the paper's Fig. 2).
+- ``"vita"``: ViTa-style baseline — PointNet-like per-point features of the visuotactile cloud fused
+  with global image features, pose regressed directly, no shape completion.
+- ``"densefusion"``: DenseFusion-style baseline — per-point geometry features fused with per-pixel
+  colour features at each point's projection, RGB + depth only (no tactile).
+- ``"voxel_cnn"``: Watkins-Valls-style voxel-to-voxel 3D CNN shape completion (no pose; Table I).
+
+Ablation switches (ViHOPE only; the rows of the paper's Table II): ``no_shape_completion`` (pose
+heads read the partial latent instead of the completed one), ``no_vis_gan`` (cGAN not conditioned
+on the image), ``no_vis_mlp`` (pose heads without image features), ``no_tactile`` (tactile points
+dropped), ``no_point_cloud`` (depth points dropped). "Vision Only" completion of Table I is
+``no_tactile``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from vihope.voxels import VoxelConfig
+
+__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS"]
+
+MODEL_KINDS = ("vihope", "vita", "densefusion", "voxel_cnn")
+ABLATIONS = ("no_shape_completion", "no_vis_gan", "no_vis_mlp", "no_tactile", "no_point_cloud")
+
+
+def _positive_int(name: str, v: object, lo: int = 1, hi: int = 4096) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ValueError(f"ModelConfig.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of one model (see the module docstring for ``kind`` and the ablations).
+
+    Attributes:
+        kind: one of :data:`MODEL_KINDS`.
+        no_shape_completion, no_vis_gan, no_vis_mlp, no_tactile, no_point_cloud: ablation switches.
+        latent_dim: shape latent ``n_l`` (paper: 128).
+        image_feature_dim: visual feature ``f_i`` size.
+        ae_channels: channels of the 3D conv encoder layers (the decoder mirrors them); each layer
+            halves the grid, so ``len(ae_channels) <= log2(resolution) - 1``.
+        image_channels: channels of the image encoder's stem and its three residual stages.
+        image_dropout: dropout on ``f_i`` during training, in [0, 1).
+        gan_hidden: hidden width of the generator and discriminator MLPs.
+        head_hidden: hidden layers of both pose MLPs (paper: 512, 256, 32; outputs 3 and 4).
+        point_feature_dim: per-point feature width of the point baselines.
+        point_samples: points of the partial cloud the point baselines embed (evenly spaced over
+            the valid points, so inference is deterministic).
+        voxel: the occupancy grid (resolution, extent).
+        resnet34_weights: optional local path of torchvision ResNet-34 weights; the image encoder
+            is then a ResNet-34 (needs torchvision) instead of the small from-scratch ResNet.
+    """
+
+    kind: str = "vihope"
+    no_shape_completion: bool = False
+    no_vis_gan: bool = False
+    no_vis_mlp: bool = False
+    no_tactile: bool = False
+    no_point_cloud: bool = False
+    latent_dim: int = 128
+    image_feature_dim: int = 128
+    ae_channels: tuple[int, ...] = (8, 16, 32, 64)
+    image_channels: tuple[int, int, int, int] = (16, 32, 64, 128)
+    image_dropout: float = 0.2
+    gan_hidden: int = 256
+    head_hidden: tuple[int, ...] = (512, 256, 32)
+    point_feature_dim: int = 128
+    point_samples: int = 256
+    voxel: VoxelConfig = field(default_factory=VoxelConfig)
+    resnet34_weights: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in MODEL_KINDS:
+            raise ValueError(f"ModelConfig.kind must be one of {MODEL_KINDS}, got {self.kind!r}")
+        for name in ABLATIONS:
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        if self.kind != "vihope" and any(getattr(self, a) for a in ABLATIONS if a not in ("no_tactile", "no_point_cloud")):
+            raise ValueError(f"ablations {ABLATIONS[:3]} apply to kind 'vihope' only, got kind {self.kind!r}")
+        if self.no_tactile and self.no_point_cloud:
+            raise ValueError("no_tactile and no_point_cloud together leave no points; choose at most one")
+        if self.kind == "densefusion" and self.no_point_cloud:
+            raise ValueError("densefusion uses RGB + depth; no_point_cloud leaves it without points")
+        _positive_int("latent_dim", self.latent_dim)
+        _positive_int("image_feature_dim", self.image_feature_dim)
+        _positive_int("gan_hidden", self.gan_hidden)
+        _positive_int("point_feature_dim", self.point_feature_dim)
+        _positive_int("point_samples", self.point_samples, 8, 65536)
+        if not isinstance(self.voxel, VoxelConfig):
+            raise ValueError(f"ModelConfig.voxel must be a VoxelConfig, got {type(self.voxel).__name__}")
+        max_layers = self.voxel.resolution.bit_length() - 2
+        if not 1 <= len(self.ae_channels) <= max_layers:
+            raise ValueError(f"ModelConfig.ae_channels must have 1..{max_layers} layers for resolution "
+                             f"{self.voxel.resolution}, got {self.ae_channels!r}")
+        if self.voxel.resolution % (2 ** len(self.ae_channels)):
+            raise ValueError(f"voxel resolution {self.voxel.resolution} must be divisible by 2**len(ae_channels) "
+                             f"= {2 ** len(self.ae_channels)}")
+        for name in ("ae_channels", "image_channels", "head_hidden"):
+            for c in getattr(self, name):
+                _positive_int(f"{name} entries", c)
+        if len(self.image_channels) != 4:
+            raise ValueError(f"ModelConfig.image_channels must have 4 entries (stem + 3 stages), got {self.image_channels!r}")
+        if not isinstance(self.image_dropout, (int, float)) or not 0.0 <= float(self.image_dropout) < 1.0:
+            raise ValueError(f"ModelConfig.image_dropout must be in [0, 1), got {self.image_dropout!r}")
+
+    @property
+    def use_depth(self) -> bool:
+        """Whether the depth cloud ``P^D`` is an input."""
+        return not self.no_point_cloud
+
+    @property
+    def use_tactile(self) -> bool:
+        """Whether the tactile cloud ``P^T`` is an input."""
+        return not self.no_tactile and self.kind != "densefusion"
+
+    @property
+    def predicts_pose(self) -> bool:
+        """False for the completion-only ``voxel_cnn``."""
+        return self.kind != "voxel_cnn"
+
+    @property
+    def predicts_shape(self) -> bool:
+        """True for models that output completed voxels."""
+        return self.kind in ("vihope", "voxel_cnn")
+
+    @property
+    def name(self) -> str:
+        """Short display name, e.g. ``vihope``, ``vihope-no_tactile``, ``vita``."""
+        abl = [a for a in ABLATIONS if getattr(self, a)]
+        if self.kind == "vihope" and abl:
+            return "vihope-" + "+".join(abl)
+        if self.kind != "vihope" and self.no_tactile:
+            return f"{self.kind}-no_tactile"
+        return self.kind
+
+    def to_dict(self) -> dict:
+        """JSON-friendly form (tuples become lists)."""
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "ModelConfig":
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        names = {f.name for f in dataclasses.fields(ModelConfig)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"ModelConfig: unknown keys {sorted(unknown)}; expected a subset of {sorted(names)}")
+        kw = dict(d)
+        for key in ("ae_channels", "image_channels", "head_hidden"):
+            if key in kw:
+                kw[key] = tuple(kw[key])
+        if isinstance(kw.get("voxel"), dict):
+            kw["voxel"] = VoxelConfig(**kw["voxel"])
+        return ModelConfig(**kw)

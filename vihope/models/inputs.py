@@ -1,0 +1,75 @@
+"""Turning a preprocessed batch into network inputs: the partial cloud, its normalisation, voxels, image.
+
+A batch is a dict of tensors stacked from :func:`vihope.preprocess.preprocess_frame` outputs
+(``rgb_crop (B,S,S,3) uint8``, ``depth_points (B,Pd,3)``, ``depth_count (B,)``,
+``tactile_points (B,Pt,3)``, ``tactile_count (B,)``; ``crop_box (B,4)`` and ``K (B,3,3)`` where a
+model projects points). The SAME functions serve training targets (the dataset) and inference.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from vihope.voxels import masked_cloud_stats, voxelize_torch
+
+__all__ = ["PartialCloud", "partial_cloud", "image_tensor", "MIN_POINTS", "IMAGE_MEAN", "IMAGE_STD"]
+
+#: Fewest partial-cloud points for a usable frame (fewer -> PoseEstimate.invalid / dropped sample).
+MIN_POINTS = 5
+
+IMAGE_MEAN = (0.485, 0.456, 0.406)
+IMAGE_STD = (0.229, 0.224, 0.225)
+
+
+class PartialCloud:
+    """The partial visuotactile cloud ``P^p = P^D ∪ P^T`` of a batch and its normalisation.
+
+    Attributes:
+        points: ``(B, N, 3)`` camera frame (m), ``N = Pd + Pt``.
+        valid: ``(B, N)`` bool.
+        is_tactile: ``(B, N)`` bool, True on tactile rows.
+        mu: ``(B, 3)`` centroid ``mu^p`` (m). sigma: ``(B,)`` farthest distance ``sigma^p`` (m).
+        count: ``(B,)`` valid points per sample.
+    """
+
+    def __init__(self, points: torch.Tensor, valid: torch.Tensor, is_tactile: torch.Tensor) -> None:
+        self.points, self.valid, self.is_tactile = points, valid, is_tactile
+        self.mu, self.sigma = masked_cloud_stats(points, valid)
+        self.count = valid.sum(dim=1)
+
+    def normalized(self) -> torch.Tensor:
+        """``(B, N, 3)`` points in the normalised frame (invalid rows are garbage; use ``valid``)."""
+        return (self.points - self.mu[:, None, :]) / self.sigma[:, None, None]
+
+    def voxels(self, resolution: int, extent: float) -> torch.Tensor:
+        """``(B, R, R, R)`` float 0/1 occupancy ``V^p``."""
+        return voxelize_torch(self.normalized(), self.valid, resolution, extent)
+
+    @property
+    def usable(self) -> torch.Tensor:
+        """``(B,)`` bool: at least :data:`MIN_POINTS` points."""
+        return self.count >= MIN_POINTS
+
+
+def _rows_valid(count: torch.Tensor, n: int) -> torch.Tensor:
+    return torch.arange(n, device=count.device)[None, :] < count.reshape(-1, 1)
+
+
+def partial_cloud(batch: dict[str, torch.Tensor], use_depth: bool = True, use_tactile: bool = True) -> PartialCloud:
+    """Assemble ``P^p`` from a batch, keeping only the enabled modalities (ablations drop one)."""
+    d, t = batch["depth_points"].float(), batch["tactile_points"].float()
+    dv = _rows_valid(batch["depth_count"], d.shape[1]) & use_depth
+    tv = _rows_valid(batch["tactile_count"], t.shape[1]) & use_tactile
+    points = torch.cat([d, t], dim=1)
+    valid = torch.cat([dv, tv], dim=1)
+    is_tactile = torch.cat([torch.zeros_like(dv), torch.ones_like(tv)], dim=1)
+    return PartialCloud(points, valid, is_tactile)
+
+
+def image_tensor(rgb_crop: torch.Tensor) -> torch.Tensor:
+    """``(B, S, S, 3)`` uint8 (or float in [0, 1]) -> ``(B, 3, S, S)`` float, ImageNet-normalised."""
+    x = rgb_crop.permute(0, 3, 1, 2)
+    x = x.float() / 255.0 if not x.is_floating_point() else x
+    mean = torch.tensor(IMAGE_MEAN, device=x.device, dtype=x.dtype).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGE_STD, device=x.device, dtype=x.dtype).view(1, 3, 1, 1)
+    return (x - mean) / std

@@ -1,0 +1,81 @@
+"""The full ViHOPE network (paper Fig. 2) with the Table II ablation switches.
+
+``forward(batch)`` runs: partial cloud -> normalise (mu^p, sigma^p) -> voxels V^p -> E_AE -> l^p;
+image -> FE_I -> f_i; G(l^p, f_i) -> l̂^c (skipped by No-Shape-Completion, which uses l^p);
+D_AE(l̂^c) -> completed voxel logits; pose heads on concat(l̂^c, f_i, mu^p, sigma^p, l^p).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
+from vihope.models.config import ModelConfig
+from vihope.models.gan import LatentDiscriminator, LatentGenerator
+from vihope.models.image_encoder import build_image_encoder
+from vihope.models.inputs import image_tensor, partial_cloud
+from vihope.models.pose_heads import PoseHeads
+
+__all__ = ["ViHOPENet"]
+
+
+class ViHOPENet(nn.Module):
+    """ViHOPE: shape completion in latent space + pose MLPs. Outputs are dicts of tensors.
+
+    Output keys of :meth:`forward`: ``position (B,3)`` m, ``quaternion (B,4)`` unit wxyz,
+    ``voxel_logits (B,R,R,R)`` (when ``decode``), ``latent (B,L)`` = l̂^c, ``latent_partial (B,L)``,
+    ``image_feature (B,F)``, ``mu (B,3)``, ``sigma (B,)``, ``usable (B,)`` bool.
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        if config.kind != "vihope":
+            raise ValueError(f"ViHOPENet needs ModelConfig(kind='vihope'), got kind {config.kind!r}")
+        self.config = config
+        r, ch, lat = config.voxel.resolution, config.ae_channels, config.latent_dim
+        self.encoder = VoxelEncoder(r, ch, lat)
+        self.decoder = VoxelDecoder(r, ch, lat)
+        self.image_encoder = build_image_encoder(config.image_channels, config.image_feature_dim,
+                                                 config.image_dropout, config.resnet34_weights)
+        cond = 0 if config.no_vis_gan else config.image_feature_dim
+        self.generator = LatentGenerator(lat, cond, config.gan_hidden)
+        self.discriminator = LatentDiscriminator(lat, cond, config.gan_hidden)
+        f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
+        self.heads = PoseHeads(2 * lat + f_dim + 4, config.head_hidden)
+
+    def gan_condition(self, image_feature: torch.Tensor) -> torch.Tensor | None:
+        """The cGAN's condition: ``f_i``, or None for No-Vis-GAN."""
+        return None if self.config.no_vis_gan else image_feature
+
+    def encode_inputs(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Partial latent, image feature and normalisation of a batch."""
+        cfg = self.config
+        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
+        vp = cloud.voxels(cfg.voxel.resolution, cfg.voxel.extent)
+        image = batch["rgb_crop"]
+        return {"latent_partial": self.encoder(vp), "image_feature": self.image_encoder(image_tensor(image)),
+                "mu": cloud.mu, "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp}
+
+    def complete(self, latent_partial: torch.Tensor, image_feature: torch.Tensor) -> torch.Tensor:
+        """``l̂^c``: the generator's output (or ``l^p`` itself for No-Shape-Completion)."""
+        if self.config.no_shape_completion:
+            return latent_partial
+        return self.generator(latent_partial, self.gan_condition(image_feature))
+
+    def pose(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pose heads on ``concat(l̂^c, f_i, mu^p, sigma^p, l^p)``."""
+        parts = [latent]
+        if not self.config.no_vis_mlp:
+            parts.append(enc["image_feature"])
+        parts += [enc["mu"], enc["sigma"][:, None], enc["latent_partial"]]
+        return self.heads(torch.cat(parts, dim=1), enc["mu"], enc["sigma"])
+
+    def forward(self, batch: dict[str, torch.Tensor], decode: bool = True) -> dict[str, torch.Tensor]:
+        enc = self.encode_inputs(batch)
+        latent = self.complete(enc["latent_partial"], enc["image_feature"])
+        position, quaternion = self.pose(latent, enc)
+        out = {**enc, "latent": latent, "position": position, "quaternion": quaternion}
+        if decode:
+            out["voxel_logits"] = self.decoder(latent)
+        return out

@@ -1,0 +1,120 @@
+"""Training configuration and presets.
+
+The paper trains ViHOPE in four stages with Adam: (i) autoencoder, lr 1e-3, 500 epochs; (ii) cGAN
+with E/D frozen, 5e-4, 1000; (iii) pose heads with completion frozen, 1e-3, 1000; (iv) end to end,
+5e-5, 2000; alpha = 30, beta = 5000. Presets: ``paper`` (those epochs), ``default`` (sized to train
+the shipped model within ~25 min on a 2-core CPU), ``tiny`` (smoke tests).
+
+Baselines: ``vita``/``densefusion`` train in one "direct" stage (lr ``lr_pose``, epochs
+``pose_epochs + e2e_epochs``); ``voxel_cnn`` in one "completion" stage (lr ``lr_ae``, epochs
+``ae_epochs + gan_epochs``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+__all__ = ["TrainConfig", "PRESETS", "preset"]
+
+
+def _int_in(name: str, v: object, lo: int, hi: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ValueError(f"TrainConfig.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+
+
+def _float_in(name: str, v: object, lo: float, hi: float) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= float(v) <= hi:
+        raise ValueError(f"TrainConfig.{name} must be a number in [{lo}, {hi}], got {v!r}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Epochs, learning rates, loss weights, batching and augmentation.
+
+    Attributes:
+        ae_epochs, gan_epochs, pose_epochs, e2e_epochs: epochs of the four stages (0 skips one).
+        lr_ae, lr_gan, lr_pose, lr_e2e: Adam learning rates of the stages.
+        alpha: reconstruction (Jaccard) weight; beta: point-cloud loss weight (loss in metres).
+        batch_size: samples per step.
+        samples_per_epoch: samples drawn per epoch (with replacement across epochs), None = one
+            pass over the train split.
+        val_samples: validation samples per epoch (the first ones of the val split), None = all.
+        loss_points: model points used per sample by the point-cloud loss (random subset).
+        augment: colour jitter + Gaussian blur on the image during training.
+        jitter: strength of brightness/contrast/saturation jitter, in [0, 1).
+        blur_prob: probability of blurring an image.
+        seed: seeds the torch.Generator behind every random draw of training (and the model init).
+        max_target_points: cap on object samples for the voxel targets (None = all).
+    """
+
+    ae_epochs: int = 6
+    gan_epochs: int = 6
+    pose_epochs: int = 6
+    e2e_epochs: int = 6
+    lr_ae: float = 1e-3
+    lr_gan: float = 5e-4
+    lr_pose: float = 1e-3
+    lr_e2e: float = 5e-5
+    alpha: float = 30.0
+    beta: float = 5000.0
+    batch_size: int = 32
+    samples_per_epoch: int | None = None
+    val_samples: int | None = 1024
+    loss_points: int = 200
+    augment: bool = True
+    jitter: float = 0.3
+    blur_prob: float = 0.3
+    seed: int = 0
+    max_target_points: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("ae_epochs", "gan_epochs", "pose_epochs", "e2e_epochs"):
+            _int_in(name, getattr(self, name), 0, 100_000)
+        for name in ("lr_ae", "lr_gan", "lr_pose", "lr_e2e"):
+            _float_in(name, getattr(self, name), 1e-9, 1.0)
+        _float_in("alpha", self.alpha, 0.0, 1e6)
+        _float_in("beta", self.beta, 0.0, 1e7)
+        _int_in("batch_size", self.batch_size, 2, 4096)
+        if self.samples_per_epoch is not None:
+            _int_in("samples_per_epoch", self.samples_per_epoch, 1, 10 ** 9)
+        if self.val_samples is not None:
+            _int_in("val_samples", self.val_samples, 1, 10 ** 9)
+        _int_in("loss_points", self.loss_points, 1, 100_000)
+        if not isinstance(self.augment, bool):
+            raise ValueError(f"TrainConfig.augment must be a bool, got {self.augment!r}")
+        _float_in("jitter", self.jitter, 0.0, 0.99)
+        _float_in("blur_prob", self.blur_prob, 0.0, 1.0)
+        _int_in("seed", self.seed, 0, 2 ** 63 - 1)
+        if self.max_target_points is not None:
+            _int_in("max_target_points", self.max_target_points, 100, 10 ** 8)
+
+    def to_dict(self) -> dict:
+        """JSON-friendly form."""
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "TrainConfig":
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        names = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"TrainConfig: unknown keys {sorted(unknown)}; expected a subset of {sorted(names)}")
+        return TrainConfig(**d)
+
+
+PRESETS: dict[str, dict] = {
+    "tiny": {"ae_epochs": 2, "gan_epochs": 2, "pose_epochs": 2, "e2e_epochs": 2, "batch_size": 16,
+             "samples_per_epoch": 64, "val_samples": 32},
+    "default": {"ae_epochs": 6, "gan_epochs": 6, "pose_epochs": 8, "e2e_epochs": 8, "batch_size": 32,
+                "samples_per_epoch": 6144, "val_samples": 1024},
+    "paper": {"ae_epochs": 500, "gan_epochs": 1000, "pose_epochs": 1000, "e2e_epochs": 2000, "batch_size": 32,
+              "samples_per_epoch": None, "val_samples": None},
+}
+
+
+def preset(name: str, **overrides: object) -> TrainConfig:
+    """A :class:`TrainConfig` from a preset name, with keyword overrides."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return TrainConfig(**{**PRESETS[name], **overrides})

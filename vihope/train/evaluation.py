@@ -1,0 +1,222 @@
+"""Evaluation of checkpoints on a split, in the paper's layout (Tables I and II, Figs. 4-6).
+
+:func:`evaluate_checkpoint` gives per-sample scores of one model (plus a tactile-points sweep);
+:func:`build_report` turns several of them into Markdown tables, a JSON summary and PNG plots.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from vihope.checkpoint import load_model
+from vihope.data.dataset import VisuoTactileDataset
+from vihope.metrics import mean_ci95
+from vihope.models import ModelConfig
+from vihope.report import binned_stats, format_mean_ci, markdown_table, plot_binned, write_json
+from vihope.train.validate import predict_dataset, score_predictions
+
+__all__ = ["display_name", "evaluate_checkpoint", "build_report", "OCCLUSION_EDGES", "DEFAULT_TACTILE_SWEEP"]
+
+OCCLUSION_EDGES = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+DEFAULT_TACTILE_SWEEP = (0, 10, 20, 40, 80)
+_POSE_METRICS = (("position_cm", "Position Error (cm)"), ("angular_deg", "Angular Error (deg)"),
+                 ("add_cm", "ADD (cm)"), ("add_s_cm", "ADD-S (cm)"))
+_NAMES = {"vihope": "ViHOPE", "vita": "ViTa-style", "densefusion": "DenseFusion-style",
+          "voxel_cnn": "Watkins-Valls-style", "no_shape_completion": "No-Shape-Completion",
+          "no_vis_gan": "No-Vis-GAN", "no_vis_mlp": "No-Vis-MLP", "no_tactile": "No-Tactile",
+          "no_point_cloud": "No-Point-Cloud"}
+
+
+def display_name(config: ModelConfig, table: str = "pose") -> str:
+    """The paper's row name of a model (``table="shape"``: No-Tactile ViHOPE is "Vision Only")."""
+    ablations = [a for a in ("no_shape_completion", "no_vis_gan", "no_vis_mlp", "no_tactile", "no_point_cloud")
+                 if getattr(config, a)]
+    if config.kind == "vihope" and ablations:
+        if table == "shape" and ablations == ["no_tactile"]:
+            return "Vision Only"
+        return "+".join(_NAMES[a] for a in ablations)
+    base = _NAMES[config.kind]
+    return base + (" (no tactile)" if config.kind != "vihope" and config.no_tactile else "")
+
+
+def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, split: str = "test",
+                        objects: Sequence[str] | None = None, batch_size: int = 64, max_samples: int | None = None,
+                        tactile_sweep: Sequence[int] = DEFAULT_TACTILE_SWEEP) -> dict:
+    """Per-sample scores of one checkpoint on a split.
+
+    Returns:
+        dict with ``name``, ``shape_name``, ``config`` (ModelConfig), ``object_names``, ``samples``
+        (per-sample arrays: object_id, occlusion, tactile_count, metrics) and ``tactile_sweep``
+        ({k: per-sample pose metrics with at most k tactile points}) for models that use tactile.
+    """
+    model, config, _, _ = load_model(path)
+    kw = dict(objects=objects, use_depth=config.use_depth, use_tactile=config.use_tactile, voxel=config.voxel)
+    ds = VisuoTactileDataset(data_root, split, compute_targets=config.predicts_shape, **kw)
+    model_points = ds.library.model_points.numpy()
+    pred = predict_dataset(model, ds, batch_size, max_samples)
+    samples = {k: pred[k] for k in ("object_id", "occlusion", "tactile_count", "n_tactile")}
+    samples.update(score_predictions(pred, model_points, config.voxel.extent))
+    sweep: dict[int, dict[str, np.ndarray]] = {}
+    if config.use_tactile and config.predicts_pose:
+        for k in tactile_sweep:
+            if k == 0 and not config.use_depth:
+                continue  # no points left at all
+            try:
+                dk = VisuoTactileDataset(data_root, split, compute_targets=False, tactile_limit=int(k), **kw)
+            except ValueError:
+                continue
+            pk = predict_dataset(model, dk, batch_size, max_samples)
+            sweep[int(k)] = score_predictions(pk, model_points, config.voxel.extent)
+    return {"name": display_name(config), "shape_name": display_name(config, "shape"), "config": config,
+            "object_names": ds.object_names, "samples": samples, "tactile_sweep": sweep,
+            "n_dropped": ds.n_dropped, "checkpoint": str(path)}
+
+
+def _check(flag: bool) -> str:
+    return "✓" if flag else ""
+
+
+def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str) -> str:
+    """Write ``report.md``, ``results.json`` and PNG plots into ``out_dir``; returns the Markdown."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md = [f"# ViHOPE evaluation ({split} split)\n"]
+    summary: dict = {"split": split, "methods": []}
+    shape_rows = [[r["shape_name"], format_mean_ci(r["samples"]["iou"]), _finite_ci(r["samples"]["cd"])]
+                  for r in results if "iou" in r["samples"]]
+    if shape_rows:
+        md += ["## Table I: shape completion\n", markdown_table(["Method", "IoU ↑", "CD ↓"], shape_rows),
+               "CD: squared-L2 Chamfer distance between occupied voxel centres in the normalised frame; "
+               "frames whose prediction is empty (CD = inf) are left out of the mean and counted.\n"]
+    pose = [r for r in results if "position_cm" in r["samples"]]
+    if pose:
+        rows = [[r["name"], "✓", _check(r["config"].use_depth), _check(r["config"].use_tactile)]
+                + [format_mean_ci(r["samples"][k]) for k, _ in _POSE_METRICS] for r in pose]
+        md += ["## Table II: 6D pose (mean ± 95% CI)\n",
+               markdown_table(["Method", "RGB", "point cloud", "tactile"] + [h for _, h in _POSE_METRICS], rows)]
+        md += _per_object(pose)
+        _plot_per_object(pose, out / "per_object.png")
+        md.append("![per object](per_object.png)\n")
+        series_pos = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["position_cm"], OCCLUSION_EDGES)
+                      for r in pose}
+        series_ang = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["angular_deg"], OCCLUSION_EDGES)
+                      for r in pose}
+        plot_binned(series_pos, "occlusion", "position error (cm)", out / "occlusion_position.png")
+        plot_binned(series_ang, "occlusion", "angular error (deg)", out / "occlusion_angular.png")
+        md += ["## Error against occlusion (Fig. 5)\n", _binned_table(series_pos, "position cm"),
+               _binned_table(series_ang, "angular deg"),
+               "![position](occlusion_position.png) ![angular](occlusion_angular.png)\n"]
+        md += _tactile_section(pose, out)
+        summary["occlusion"] = {"position_cm": series_pos, "angular_deg": series_ang}
+    for r in results:
+        s = r["samples"]
+        entry = {"name": r["name"], "checkpoint": r["checkpoint"], "config": r["config"].to_dict(),
+                 "n": int(len(s["object_id"])), "n_dropped": r["n_dropped"]}
+        for k in ("iou", "cd") + tuple(k for k, _ in _POSE_METRICS):
+            if k in s:
+                finite = s[k][np.isfinite(s[k])]
+                entry[k] = {"mean": float(finite.mean()) if finite.size else None, "ci95": _finite_ci(s[k])}
+        entry["per_object"] = _per_object_numbers(r)
+        entry["tactile_sweep"] = {str(k): {m: float(np.mean(v[m])) for m in v} for k, v in r["tactile_sweep"].items()}
+        summary["methods"].append(entry)
+    write_json(out / "results.json", summary)
+    text = "\n".join(md)
+    (out / "report.md").write_text(text)
+    return text
+
+
+def _per_object_numbers(r: dict) -> dict:
+    s = r["samples"]
+    res = {}
+    for oid in np.unique(s["object_id"]):
+        sel = s["object_id"] == oid
+        res[r["object_names"][int(oid)]] = {k: float(np.mean(s[k][sel])) for k, _ in _POSE_METRICS + (("iou", ""),)
+                                           if k in s} | {"n": int(sel.sum())}
+    return res
+
+
+def _per_object(pose: Sequence[dict]) -> list[str]:
+    names = pose[0]["object_names"]
+    header = ["Object"] + [f"{r['name']} pos cm / ang deg / ADD-S cm" for r in pose]
+    rows = []
+    for oid, name in enumerate(names):
+        row = [name]
+        for r in pose:
+            s = r["samples"]
+            sel = s["object_id"] == oid
+            if not sel.any():
+                row.append("-")
+                continue
+            row.append(" / ".join(f"{np.mean(s[k][sel]):.3f}" for k in ("position_cm", "angular_deg", "add_s_cm")))
+        if any(c != "-" for c in row[1:]):
+            rows.append(row)
+    return ["## Per object (Fig. 4)\n", markdown_table(header, rows)]
+
+
+def _plot_per_object(pose: Sequence[dict], path: Path) -> None:
+    """Grouped bars of position and angular error per object (the paper's Fig. 4)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415 - plotting only here
+    from matplotlib.figure import Figure  # noqa: PLC0415
+
+    names = pose[0]["object_names"]
+    fig = Figure(figsize=(max(6.0, 0.7 * len(names)), 5.0))
+    width = 0.8 / len(pose)
+    for row, (metric, label) in enumerate((("position_cm", "position error (cm)"),
+                                           ("angular_deg", "angular error (deg)"))):
+        ax = fig.add_subplot(2, 1, row + 1)
+        for j, r in enumerate(pose):
+            s = r["samples"]
+            means = [float(np.mean(s[metric][s["object_id"] == o])) if np.any(s["object_id"] == o) else 0.0
+                     for o in range(len(names))]
+            ax.bar(np.arange(len(names)) + j * width, means, width, label=r["name"])
+        ax.set_ylabel(label)
+        ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2)
+        ax.set_xticklabels(names if row == 1 else [""] * len(names), rotation=30, ha="right", fontsize=8)
+        ax.grid(True, axis="y", alpha=0.3)
+    fig.axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    FigureCanvasAgg(fig)
+    fig.savefig(path, format="png", dpi=110)
+
+
+def _binned_table(series: dict, label: str) -> str:
+    first = next(iter(series.values()))
+    header = ["Method"] + [f"[{b['lo']:.1f}, {b['hi']:.1f}]" for b in first]
+    rows = [[name] + [("-" if b["n"] == 0 else f"{b['mean']:.3f} (n={b['n']})") for b in bins]
+            for name, bins in series.items()]
+    return f"{label}:\n\n" + markdown_table(header, rows)
+
+
+def _tactile_section(pose: Sequence[dict], out: Path) -> list[str]:
+    swept = [r for r in pose if r["tactile_sweep"]]
+    if not swept:
+        return []
+    md = ["## Error against tactile points (Fig. 6)\n"]
+    for metric, label in (("position_cm", "position error (cm)"), ("angular_deg", "angular error (deg)")):
+        series = {}
+        for r in swept:
+            ks = sorted(r["tactile_sweep"])
+            series[r["name"]] = [{"lo": k - 0.5, "hi": k + 0.5, "n": len(r["tactile_sweep"][k][metric]),
+                                  "mean": float(np.mean(r["tactile_sweep"][k][metric])),
+                                  "ci": _ci(r["tactile_sweep"][k][metric])} for k in ks]
+        plot_binned(series, "max tactile points", label, out / f"tactile_{metric}.png")
+        header = ["Method"] + [f"≤{int(b['lo'] + 0.5)}" for b in next(iter(series.values()))]
+        rows = [[n] + [f"{b['mean']:.3f}" for b in bins] for n, bins in series.items()]
+        md += [f"{label}:\n", markdown_table(header, rows), f"![{metric}](tactile_{metric}.png)\n"]
+    return md
+
+
+def _finite_ci(values: np.ndarray) -> str:
+    v = np.asarray(values, dtype=np.float64)
+    ok = np.isfinite(v)
+    text = format_mean_ci(v[ok])
+    return text if ok.all() else f"{text} ({int((~ok).sum())} empty)"
+
+
+def _ci(values: np.ndarray) -> float:
+    return float(mean_ci95(np.asarray(values))[1])
+

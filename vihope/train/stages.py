@@ -1,0 +1,155 @@
+"""The training stages: which modules learn, their optimisers, and one optimisation step each.
+
+ViHOPE (paper Sec. III-B): ``ae`` (E_AE + D_AE, Jaccard on randomly rotated complete shapes),
+``gan`` (G + F + FE_I with E/D frozen; LSGAN + alpha * Jaccard), ``pose`` (T^t + T^r with the
+completion frozen; beta * point-cloud loss), ``e2e`` (G + F + FE_I + heads, E/D still frozen;
+LSGAN + alpha * Jaccard + beta * point-cloud loss). No-Shape-Completion has no ``gan`` stage and no
+adversarial terms. Baselines: ``direct`` (ViTa/DenseFusion, everything, beta * point-cloud loss) and
+``completion`` (voxel CNN, everything, Jaccard).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from vihope.data.library import ObjectLibrary
+from vihope.data.targets import random_rotation_voxels
+from vihope.losses import jaccard_loss, lsgan_discriminator_loss, lsgan_generator_loss, point_cloud_loss
+from vihope.models import ModelConfig
+from vihope.train.config import TrainConfig
+
+__all__ = ["Stage", "plan_stages", "configure_stage", "train_step"]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage: name, epochs, Adam learning rate."""
+
+    name: str
+    epochs: int
+    lr: float
+
+
+def plan_stages(model_config: ModelConfig, tc: TrainConfig) -> list[Stage]:
+    """The stages (with > 0 epochs) for a model kind and its ablations."""
+    kind = model_config.kind
+    if kind == "vihope":
+        stages = [Stage("ae", tc.ae_epochs, tc.lr_ae)]
+        if not model_config.no_shape_completion:
+            stages.append(Stage("gan", tc.gan_epochs, tc.lr_gan))
+        stages += [Stage("pose", tc.pose_epochs, tc.lr_pose), Stage("e2e", tc.e2e_epochs, tc.lr_e2e)]
+    elif kind in ("vita", "densefusion"):
+        stages = [Stage("direct", tc.pose_epochs + tc.e2e_epochs, tc.lr_pose)]
+    elif kind == "voxel_cnn":
+        stages = [Stage("completion", tc.ae_epochs + tc.gan_epochs, tc.lr_ae)]
+    else:
+        raise ValueError(f"no training plan for model kind {kind!r}")
+    return [s for s in stages if s.epochs > 0]
+
+
+def _trainable(model: nn.Module, stage: str) -> tuple[list[nn.Module], list[nn.Module]]:
+    """``(generator-side modules, discriminator modules)`` trained in ``stage``."""
+    if stage in ("direct", "completion"):
+        return [model], []
+    adversarial = not model.config.no_shape_completion
+    if stage == "ae":
+        return [model.encoder, model.decoder], []
+    if stage == "gan":
+        return [model.generator, model.image_encoder], [model.discriminator]
+    if stage == "pose":
+        return [model.heads], []
+    if stage == "e2e":
+        g = [model.generator, model.image_encoder, model.heads] if adversarial else [model.image_encoder, model.heads]
+        return g, [model.discriminator] if adversarial else []
+    raise ValueError(f"unknown stage {stage!r}")
+
+
+def configure_stage(model: nn.Module, stage: Stage) -> dict[str, torch.optim.Optimizer]:
+    """Freeze everything but the stage's modules (frozen ones in eval mode) and build Adam optimisers.
+
+    Returns ``{"g": ...}`` plus ``"d"`` for adversarial stages.
+    """
+    g_mods, d_mods = _trainable(model, stage.name)
+    model.eval()
+    model.requires_grad_(False)
+    for m in g_mods + d_mods:
+        m.train()
+        m.requires_grad_(True)
+    opts = {"g": torch.optim.Adam([p for m in g_mods for p in m.parameters()], lr=stage.lr)}
+    if d_mods:
+        opts["d"] = torch.optim.Adam([p for m in d_mods for p in m.parameters()], lr=stage.lr)
+    return opts
+
+
+def _pose_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], library: ObjectLibrary,
+               tc: TrainConfig, generator: torch.Generator) -> torch.Tensor:
+    oid = batch["object_id"].long()
+    m = library.model_points.shape[1]
+    sel = torch.randperm(m, generator=generator)[:min(tc.loss_points, m)]
+    pts = library.model_points[oid][:, sel]
+    pose = batch["pose"].float()
+    return point_cloud_loss(pts, pose[:, 3:], pose[:, :3], out["quaternion"], out["position"], library.use_add_s[oid])
+
+
+def _step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+
+
+def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opts: dict[str, torch.optim.Optimizer],
+               library: ObjectLibrary, tc: TrainConfig, generator: torch.Generator) -> dict[str, float]:
+    """One optimisation step of ``stage`` on ``batch``; returns the loss terms (floats), ``loss`` = total."""
+    cfg: ModelConfig = model.config
+    logs: dict[str, float] = {}
+    if stage == "ae":
+        target = random_rotation_voxels(library, batch["object_id"], batch["pose"], batch["mu"], batch["sigma"],
+                                        cfg.voxel, generator)
+        loss = jaccard_loss(torch.sigmoid(model.decoder(model.encoder(target))), target)
+        _step(opts["g"], loss)
+        return {"loss": loss.item(), "jaccard": loss.item()}
+    if stage == "completion":
+        out = model(batch)
+        loss = jaccard_loss(torch.sigmoid(out["voxel_logits"]), batch["complete_voxels"])
+        _step(opts["g"], loss)
+        return {"loss": loss.item(), "jaccard": loss.item()}
+    if stage == "direct":
+        lp = tc.beta * _pose_loss(model(batch), batch, library, tc, generator)
+        _step(opts["g"], lp)
+        return {"loss": lp.item(), "point": lp.item() / tc.beta}
+    if stage == "pose":
+        with torch.no_grad():
+            enc = model.encode_inputs(batch)
+            latent = model.complete(enc["latent_partial"], enc["image_feature"])
+        position, quaternion = model.pose(latent, enc)
+        lp = tc.beta * _pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+        _step(opts["g"], lp)
+        return {"loss": lp.item(), "point": lp.item() / tc.beta}
+    if stage not in ("gan", "e2e"):
+        raise ValueError(f"unknown stage {stage!r}")
+    target = batch["complete_voxels"].float()
+    enc = model.encode_inputs(batch)
+    latent = model.complete(enc["latent_partial"], enc["image_feature"])
+    total = torch.zeros(())
+    if "d" in opts:
+        cond = model.gan_condition(enc["image_feature"])
+        with torch.no_grad():
+            real = model.encoder(target)
+        c_det = None if cond is None else cond.detach()
+        d_loss = lsgan_discriminator_loss(model.discriminator(real, c_det), model.discriminator(latent.detach(), c_det))
+        _step(opts["d"], d_loss)
+        g_adv = lsgan_generator_loss(model.discriminator(latent, cond))
+        recon = jaccard_loss(torch.sigmoid(model.decoder(latent)), target)
+        total = total + g_adv + tc.alpha * recon
+        logs.update(d_loss=d_loss.item(), g_adv=g_adv.item(), jaccard=recon.item())
+    if stage == "e2e":
+        position, quaternion = model.pose(latent, enc)
+        lp = _pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+        total = total + tc.beta * lp
+        logs["point"] = lp.item()
+    _step(opts["g"], total)
+    logs["loss"] = total.item()
+    return logs

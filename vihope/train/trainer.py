@@ -1,0 +1,209 @@
+"""The trainer: stages in order, per-epoch validation, CSV/JSON logs, atomic checkpoints, resume.
+
+Output folder:
+
+- ``checkpoint.pt``: everything needed to resume (model, optimisers, stage/epoch, generator state,
+  history), rewritten atomically after every epoch;
+- ``model.pt``: the inference checkpoint (model + configs + metadata), same schedule;
+- ``metrics.csv`` / ``metrics.json``: one row per epoch (train losses, validation metrics, time).
+
+Resuming (``resume=True``) continues after the last complete epoch; since every random draw comes
+from one ``torch.Generator`` whose state is checkpointed, a resumed run matches an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Iterable
+
+import torch
+from tqdm.auto import tqdm
+
+from vihope.checkpoint import load_checkpoint, model_payload, save_checkpoint
+from vihope.data.dataset import VisuoTactileDataset
+from vihope.data.shards import fsync_dir, temp_path_for
+from vihope.models import ModelConfig, build_model
+from vihope.train.augment import augment_images
+from vihope.train.config import TrainConfig
+from vihope.train.stages import Stage, configure_stage, plan_stages, train_step
+from vihope.train.validate import validate
+
+__all__ = ["Trainer", "CSV_COLUMNS"]
+
+CSV_COLUMNS = ("stage", "stage_epoch", "epoch", "lr", "seconds", "samples", "loss", "jaccard", "d_loss", "g_adv",
+               "point", "val_position_cm", "val_angular_deg", "val_add_cm", "val_add_s_cm", "val_iou", "val_cd")
+_IMAGE_STAGES = ("gan", "pose", "e2e", "direct")
+
+
+class Trainer:
+    """Trains one model on a dataset folder into ``out_dir``.
+
+    Args:
+        model_config: the architecture (kind + ablations).
+        train_config: epochs, learning rates, batching, seed.
+        data_root: dataset folder (train split; val split for validation when present).
+        out_dir: output folder (created).
+        objects: object names/ids to train on (held-out-object experiments), None = all.
+        command: the command line, stored in the checkpoint metadata.
+        progress: show tqdm progress bars.
+        threads: ``torch.set_num_threads`` for training (None leaves it).
+    """
+
+    def __init__(self, model_config: ModelConfig, train_config: TrainConfig, data_root: str | os.PathLike,
+                 out_dir: str | os.PathLike, objects: Iterable[str | int] | None = None, command: str | None = None,
+                 progress: bool = True, threads: int | None = None) -> None:
+        self.model_config, self.train_config = model_config, train_config
+        self.data_root, self.out_dir = Path(data_root), Path(out_dir)
+        self.objects = None if objects is None else list(objects)
+        self.command = command if command is not None else " ".join(sys.argv)
+        self.progress = progress
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        self.stages: list[Stage] = plan_stages(model_config, train_config)
+        if not self.stages:
+            raise ValueError("every stage of this model has 0 epochs; raise the epochs of the TrainConfig")
+        mc, tc = model_config, train_config
+        kw = dict(objects=self.objects, use_depth=mc.use_depth, use_tactile=mc.use_tactile, voxel=mc.voxel,
+                  max_target_points=tc.max_target_points)
+        self.train_set = VisuoTactileDataset(self.data_root, "train", **kw)
+        try:
+            self.val_set: VisuoTactileDataset | None = VisuoTactileDataset(self.data_root, "val", **kw)
+        except ValueError:
+            self.val_set = None
+        if len(self.train_set) < 2:
+            raise ValueError(f"the train split of {self.data_root} has {len(self.train_set)} usable samples; need >= 2")
+        self.generator = torch.Generator().manual_seed(tc.seed)
+        self.model = build_model(mc, seed=tc.seed)
+        if hasattr(self.model, "image_encoder"):
+            self.model.image_encoder.dropout.generator = self.generator
+        self.history: list[dict] = []
+
+    # ------------------------------------------------------------ checkpoint
+    def _identity(self) -> dict:
+        return {"model_config": self.model_config.to_dict(), "train_config": self.train_config.to_dict(),
+                "data_root": str(self.data_root.resolve()), "objects": self.objects}
+
+    def _metadata(self) -> dict:
+        manifest = self.train_set.manifest
+        gen = manifest.get("generator_config", {})
+        return {"command": self.command, "data_root": str(self.data_root.resolve()),
+                "data_seed": gen.get("seed", gen.get("base_seed")), "generator_config": gen,
+                "object_names": self.train_set.object_names, "symmetries": manifest["symmetries"],
+                "train_objects": [self.train_set.object_names[i] for i in self.train_set.object_ids],
+                "train_config": self.train_config.to_dict(), "train_samples": len(self.train_set),
+                "history": self.history, "final_metrics": self.history[-1] if self.history else {}}
+
+    def _save(self, stage_index: int, epochs_done: int, opts: dict[str, torch.optim.Optimizer]) -> None:
+        meta = self._metadata()
+        state = {"stage_index": stage_index, "epochs_done": epochs_done,
+                 "optimizers": {k: o.state_dict() for k, o in opts.items()},
+                 "generator_state": self.generator.get_state(), "identity": json.dumps(self._identity())}
+        base = model_payload(self.model, self.model_config, self.train_set.preprocess_config, meta)
+        save_checkpoint(self.out_dir / "checkpoint.pt", {**base, "train_state": state})
+        save_checkpoint(self.out_dir / "model.pt", base)
+
+    def _resume(self) -> tuple[int, int, dict | None]:
+        path = self.out_dir / "checkpoint.pt"
+        if not path.exists():
+            return 0, 0, None
+        payload = load_checkpoint(path)
+        state = payload.get("train_state")
+        if state is None:
+            raise ValueError(f"{path} has no training state; it cannot be resumed")
+        if json.loads(state["identity"]) != json.loads(json.dumps(self._identity())):
+            raise ValueError(f"{path} was trained with another model/train config or dataset; resume with the same "
+                             "arguments, or use a new --out folder")
+        self.model.load_state_dict(payload["state_dict"])
+        self.generator.set_state(state["generator_state"])
+        self.history = list(payload["metadata"].get("history", []))
+        return int(state["stage_index"]), int(state["epochs_done"]), state["optimizers"]
+
+    # ------------------------------------------------------------ logging
+    def _write_logs(self) -> None:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(CSV_COLUMNS), extrasaction="ignore")
+        w.writeheader()
+        for row in self.history:
+            w.writerow({k: row.get(k, "") for k in CSV_COLUMNS})
+        for name, text in (("metrics.csv", buf.getvalue()), ("metrics.json", json.dumps(self.history, indent=1))):
+            path = self.out_dir / name
+            tmp = temp_path_for(path)
+            tmp.write_text(text)
+            os.replace(tmp, path)
+        fsync_dir(self.out_dir)
+
+    # ------------------------------------------------------------ training
+    def _epoch_indices(self) -> torch.Tensor:
+        n = len(self.train_set)
+        want = self.train_config.samples_per_epoch or n
+        reps = math.ceil(want / n)
+        return torch.cat([torch.randperm(n, generator=self.generator) for _ in range(reps)])[:want]
+
+    def _run_epoch(self, stage: Stage, opts: dict[str, torch.optim.Optimizer], label: str) -> dict[str, float]:
+        tc = self.train_config
+        idx = self._epoch_indices()
+        bs = tc.batch_size
+        batches = [idx[s:s + bs] for s in range(0, len(idx), bs)]
+        batches = [b for b in batches if len(b) >= 2]  # BatchNorm needs two samples
+        sums: dict[str, float] = {}
+        bar = tqdm(batches, desc=label, disable=not self.progress, leave=False, file=sys.stderr)
+        for b in bar:
+            batch = self.train_set.batch(b)
+            if tc.augment and stage.name in _IMAGE_STAGES:
+                batch["rgb_crop"] = augment_images(batch["rgb_crop"], self.generator, tc.jitter, tc.blur_prob)
+            logs = train_step(self.model, stage.name, batch, opts, self.train_set.library, tc, self.generator)
+            for k, v in logs.items():
+                sums[k] = sums.get(k, 0.0) + v
+            bar.set_postfix(loss=f"{logs['loss']:.4f}")
+        means = {k: v / max(len(batches), 1) for k, v in sums.items()}
+        return {**means, "samples": int(sum(len(b) for b in batches))}
+
+    def run(self, resume: bool = False, stop_after: int | None = None) -> dict:
+        """Train all stages (continuing from ``checkpoint.pt`` when ``resume``); returns the last log row.
+
+        Args:
+            stop_after: stop after this many epochs of THIS call (the run can be resumed later);
+                None = train to the end.
+        """
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        start_stage, start_epoch, opt_states = self._resume() if resume else (0, 0, None)
+        if not resume and (self.out_dir / "checkpoint.pt").exists():
+            raise FileExistsError(f"{self.out_dir} already holds a training run; pass resume=True (--resume) to "
+                                  "continue it, or choose a new output folder")
+        global_epoch = sum(s.epochs for s in self.stages[:start_stage]) + start_epoch
+        done_here = 0
+        for si in range(start_stage, len(self.stages)):
+            stage = self.stages[si]
+            first = start_epoch if si == start_stage else 0
+            if first >= stage.epochs:
+                continue
+            opts = configure_stage(self.model, stage)
+            if opt_states is not None and si == start_stage and first > 0:
+                for k, o in opts.items():
+                    o.load_state_dict(opt_states[k])
+            for epoch in range(first, stage.epochs):
+                if stop_after is not None and done_here >= stop_after:
+                    return self.history[-1] if self.history else {}
+                done_here += 1
+                t0 = time.perf_counter()
+                global_epoch += 1
+                logs = self._run_epoch(stage, opts, f"{stage.name} {epoch + 1}/{stage.epochs}")
+                if self.val_set is not None:
+                    logs.update(validate(self.model, self.val_set, max_samples=self.train_config.val_samples))
+                row = {"stage": stage.name, "stage_epoch": epoch + 1, "epoch": global_epoch, "lr": stage.lr,
+                       "seconds": round(time.perf_counter() - t0, 3), **logs}
+                self.history.append(row)
+                self._save(si, epoch + 1, opts)
+                self._write_logs()
+                if self.progress:
+                    shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}
+                    tqdm.write(json.dumps(shown), file=sys.stderr)
+        return self.history[-1] if self.history else {}
+

@@ -1,0 +1,91 @@
+"""Run a model over a dataset and score it (validation during training, and the eval CLI).
+
+:func:`predict_dataset` returns per-sample numpy arrays; :func:`score_predictions` turns them into
+the paper's metrics with :mod:`vihope.metrics`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from vihope.data.dataset import VisuoTactileDataset
+from vihope.metrics import add, add_s, angular_error_deg, position_error, voxel_chamfer, voxel_iou
+
+__all__ = ["predict_dataset", "score_predictions", "validate"]
+
+
+@torch.no_grad()
+def predict_dataset(model: nn.Module, dataset: VisuoTactileDataset, batch_size: int = 64,
+                    max_samples: int | None = None) -> dict[str, np.ndarray]:
+    """Model outputs over (the first ``max_samples`` of) ``dataset``.
+
+    Returns:
+        ``index (N,)``, ``object_id``, ``pose_true (N,7)``, ``occlusion``, ``n_tactile``,
+        ``tactile_count``, and where the model predicts them ``pose_est (N,7)`` (canonical
+        quaternion), ``voxels (N,R,R,R) bool`` (threshold 0.5) with ``voxels_true``.
+    """
+    modes = [(m, m.training) for m in model.modules()]
+    model.eval()
+    n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
+    cols: dict[str, list[np.ndarray]] = {}
+    cfg = model.config
+    try:
+        for s in range(0, n, batch_size):
+            idx = np.arange(s, min(s + batch_size, n))
+            batch = dataset.batch(idx)
+            out = model(batch, decode=cfg.predicts_shape)
+            row = {"index": idx, "object_id": batch["object_id"].numpy(), "pose_true": batch["pose"].numpy(),
+                   "occlusion": batch["occlusion"].numpy(), "n_tactile": batch["n_tactile"].numpy(),
+                   "tactile_count": batch["tactile_count"].numpy()}
+            if cfg.predicts_pose:
+                q = out["quaternion"].double()
+                q = torch.where(q[:, :1] < 0, -q, q)
+                row["pose_est"] = torch.cat([out["position"].double(), q], dim=1).numpy()
+            if cfg.predicts_shape:
+                row["voxels"] = (out["voxel_logits"] > 0).numpy()
+                if dataset.has_targets:
+                    row["voxels_true"] = batch["complete_voxels"].numpy()
+            for k, v in row.items():
+                cols.setdefault(k, []).append(v)
+    finally:
+        for m, mode in modes:
+            m.training = mode
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
+def score_predictions(pred: dict[str, np.ndarray], model_points: np.ndarray, extent: float) -> dict[str, np.ndarray]:
+    """Per-sample metrics: ``position_cm``, ``angular_deg``, ``add_cm``, ``add_s_cm``, ``iou``, ``cd``.
+
+    Args:
+        model_points: ``(O, M, 3)`` per-object model points (m), indexed by ``object_id``.
+        extent: the voxel grid's half-width (for the Chamfer distance).
+    """
+    out: dict[str, np.ndarray] = {}
+    if "pose_est" in pred:
+        t, e, oid = pred["pose_true"], pred["pose_est"], pred["object_id"]
+        out["position_cm"] = 100.0 * position_error(t[:, :3], e[:, :3])
+        out["angular_deg"] = angular_error_deg(t[:, 3:], e[:, 3:])
+        out["add_cm"] = np.zeros(len(t))
+        out["add_s_cm"] = np.zeros(len(t))
+        for o in np.unique(oid):
+            sel = oid == o
+            out["add_cm"][sel] = 100.0 * add(model_points[o], t[sel], e[sel])
+            out["add_s_cm"][sel] = 100.0 * add_s(model_points[o], t[sel], e[sel])
+    if "voxels" in pred and "voxels_true" in pred:
+        out["iou"] = voxel_iou(pred["voxels"], pred["voxels_true"])
+        out["cd"] = voxel_chamfer(pred["voxels"], pred["voxels_true"], extent=extent)
+    return out
+
+
+def validate(model: nn.Module, dataset: VisuoTactileDataset, batch_size: int = 64,
+             max_samples: int | None = None) -> dict[str, float]:
+    """Mean validation metrics (``val_`` prefixed) of ``model`` on ``dataset``."""
+    pred = predict_dataset(model, dataset, batch_size, max_samples)
+    scores = score_predictions(pred, dataset.library.model_points.numpy(), model.config.voxel.extent)
+    result = {}
+    for k, v in scores.items():
+        finite = v[np.isfinite(v)]
+        result[f"val_{k}"] = float(finite.mean()) if finite.size else float("nan")
+    return result
