@@ -44,9 +44,9 @@ class GeneratorConfig:
     """
 
     objects: tuple[str, ...] = ()
-    train_trajectories: int = 40
-    val_trajectories: int = 4
-    test_trajectories: int = 6
+    train_trajectories: int = 120
+    val_trajectories: int = 8
+    test_trajectories: int = 10
     frames_per_trajectory: int = 20
     n_steps: int = 100
     trajectories_per_shard: int = 4
