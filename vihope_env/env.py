@@ -195,6 +195,7 @@ class InHandEnv(gym.Env):
         else:
             self._trajectory = None
         self._step_index = 0
+        self._t_cam_world = np.linalg.inv(self.camera_pose_world())
         obs, info = self._observe(rng)
         return obs, info
 
@@ -250,9 +251,9 @@ class InHandEnv(gym.Env):
     def _observe(self, rng: np.random.Generator) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         world = self._world
         sim, mods = world.sim, self.env_config.modalities
-        t_world_cam = self.camera_pose_world()
-        t_cam_world = np.linalg.inv(t_world_cam)
-        pose_cam = matrix_to_pose(t_cam_world @ pose_to_matrix(sim.object_pose_world()))
+        t_cam_world = self._t_cam_world  # the camera is fixed in the world: computed once per reset
+        pose_world = sim.object_pose_world()
+        pose_cam = matrix_to_pose(t_cam_world @ pose_to_matrix(pose_world))
         obs: dict[str, np.ndarray] = {}
         info: dict[str, Any] = {}
         occlusion = float("nan")
@@ -267,7 +268,7 @@ class InHandEnv(gym.Env):
                 obs["mask"] = corrupt_mask(obs["mask"], rng, self.camera_config.mask_noise,
                                            self.camera_config.mask_noise_pixels)
             occlusion = float(imgs.get("occlusion", float("nan")))
-        reading = self._tactile.measure(sim.pad_poses_world(), sim.object_pose_world(), world.samples,
+        reading = self._tactile.measure(sim.pad_poses_world(), pose_world, world.samples,
                                         world.spec.radius)
         self._last_tactile = reading
         if "tactile" in mods:
@@ -350,4 +351,5 @@ class InHandEnv(gym.Env):
             self._world.sim.set_state(ep["sim"])
             self._step_index = ep["step"]
             self._trajectory = ep["trajectory"]
+            self._t_cam_world = np.linalg.inv(self.camera_pose_world())
             self._observe(self._np_random)
