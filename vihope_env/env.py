@@ -16,8 +16,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from vihope.geometry import (matrix_to_pose, pose_to_matrix, quat_from_rotvec, quat_multiply,
-                             quat_normalize)
+import mujoco
+
+from vihope.geometry import quat_from_rotvec, quat_multiply, quat_normalize
 from vihope_env.camera import CameraConfig, CameraRenderer, mujoco_to_opencv_camera
 from vihope_env.config import EnvConfig
 from vihope_env.hand.constants import PAD_HALF_SIZES, PAD_NAMES
@@ -46,14 +47,26 @@ class _World:
     samples: Any
 
 
-_BAD_STATE_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
+_BAD_STATE_WARNINGS = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                              mujoco.mjtWarning.mjWARN_BADQACC))
 
 
-def _bad_state_warnings(data) -> int:
+def _bad_state_warnings(data: mujoco.MjData) -> int:
     """How many NaN/inf/huge-state warnings MuJoCo has counted in ``data``."""
-    import mujoco
+    return int(sum(data.warning[w].number for w in _BAD_STATE_WARNINGS))
 
-    return int(sum(data.warning[int(getattr(mujoco.mjtWarning, w))].number for w in _BAD_STATE_WARNINGS))
+
+def _pose_in_camera(t_cam_world: np.ndarray, pose_world: np.ndarray) -> np.ndarray:
+    """(7,) camera-frame pose (canonical quaternion) of a world pose (7,), with MuJoCo's C helpers
+    (this runs every step)."""
+    r_world = np.empty(9)
+    mujoco.mju_quat2Mat(r_world, np.ascontiguousarray(pose_world[3:], dtype=np.float64))
+    r_cam = t_cam_world[:3, :3] @ r_world.reshape(3, 3)
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, r_cam.reshape(9))
+    if q[0] < 0:
+        q = -q
+    return np.concatenate([t_cam_world[:3, :3] @ pose_world[:3] + t_cam_world[:3, 3], q / np.linalg.norm(q)])
 
 
 class InHandEnv(gym.Env):
@@ -196,6 +209,7 @@ class InHandEnv(gym.Env):
             self._trajectory = None
         self._step_index = 0
         self._t_cam_world = np.linalg.inv(self.camera_pose_world())
+        self._K = self.intrinsics()
         obs, info = self._observe(rng)
         return obs, info
 
@@ -215,7 +229,9 @@ class InHandEnv(gym.Env):
                           sim.finger_ctrl_range[:, 0], sim.finger_ctrl_range[:, 1])
         wrist = np.array(wrist, dtype=np.float64)
         wrist[:3] += cfg.wrist_translation_scale * a[N_FINGER_JOINTS:N_FINGER_JOINTS + 3]
-        wrist[3:] = quat_normalize(quat_multiply(quat_from_rotvec(cfg.wrist_rotation_scale * a[-3:]), wrist[3:]))
+        if np.any(a[-3:]):
+            wrist[3:] = quat_normalize(quat_multiply(quat_from_rotvec(cfg.wrist_rotation_scale * a[-3:]),
+                                                     wrist[3:]))
         sim.set_targets(fingers, wrist)
         bad_before = _bad_state_warnings(sim.data)
         sim.step()
@@ -253,7 +269,7 @@ class InHandEnv(gym.Env):
         sim, mods = world.sim, self.env_config.modalities
         t_cam_world = self._t_cam_world  # the camera is fixed in the world: computed once per reset
         pose_world = sim.object_pose_world()
-        pose_cam = matrix_to_pose(t_cam_world @ pose_to_matrix(pose_world))
+        pose_cam = _pose_in_camera(t_cam_world, pose_world)
         obs: dict[str, np.ndarray] = {}
         info: dict[str, Any] = {}
         occlusion = float("nan")
@@ -279,9 +295,8 @@ class InHandEnv(gym.Env):
             obs["tactile_mask"] = reading.contact_mask.astype(np.uint8)
         if "proprio" in mods:
             obs["hand_qpos"] = np.asarray(sim.hand_qpos(), dtype=np.float32)
-            wrist_world = pose_to_matrix(sim.wrist_pose_world())
-            obs["wrist_pose"] = matrix_to_pose(t_cam_world @ wrist_world).astype(np.float32)
-        info.update(object_pose=pose_cam, object_name=world.spec.name, intrinsics=self.intrinsics(),
+            obs["wrist_pose"] = _pose_in_camera(t_cam_world, sim.wrist_pose_world()).astype(np.float32)
+        info.update(object_pose=pose_cam, object_name=world.spec.name, intrinsics=self._K.copy(),
                     occlusion=occlusion, n_tactile_contacts=int(reading.n_contacts),
                     symmetry=world.spec.symmetry.to_dict(), step=self._step_index)
         self._last_obs, self._last_info = obs, info
@@ -352,4 +367,5 @@ class InHandEnv(gym.Env):
             self._step_index = ep["step"]
             self._trajectory = ep["trajectory"]
             self._t_cam_world = np.linalg.inv(self.camera_pose_world())
+            self._K = self.intrinsics()
             self._observe(self._np_random)
