@@ -49,6 +49,8 @@ class ModelConfig:
         image_dropout: dropout on ``f_i`` during training, in [0, 1).
         gan_hidden: hidden width of the generator and discriminator MLPs.
         head_hidden: hidden layers of both pose MLPs (paper: 512, 256, 32; outputs 3 and 4).
+        rotation_representation: what ``T^r`` regresses: "6d" (default, continuous; see
+            :mod:`vihope.models.pose_heads` for why) or "quaternion" (the paper's).
         point_feature_dim: per-point feature width of the point baselines.
         point_samples: points of the partial cloud the point baselines embed (evenly spaced over
             the valid points, so inference is deterministic).
@@ -70,6 +72,7 @@ class ModelConfig:
     image_dropout: float = 0.2
     gan_hidden: int = 256
     head_hidden: tuple[int, ...] = (512, 256, 32)
+    rotation_representation: str = "6d"
     point_feature_dim: int = 128
     point_samples: int = 256
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
@@ -87,6 +90,9 @@ class ModelConfig:
             raise ValueError("no_tactile and no_point_cloud together leave no points; choose at most one")
         if self.kind == "densefusion" and self.no_point_cloud:
             raise ValueError("densefusion uses RGB + depth; no_point_cloud leaves it without points")
+        if self.rotation_representation not in ("6d", "quaternion"):
+            raise ValueError(f"ModelConfig.rotation_representation must be '6d' or 'quaternion', "
+                             f"got {self.rotation_representation!r}")
         _positive_int("latent_dim", self.latent_dim)
         _positive_int("image_feature_dim", self.image_feature_dim)
         _positive_int("gan_hidden", self.gan_hidden)

@@ -74,7 +74,7 @@ class PointFusionNet(nn.Module):
         self.point_mlp1 = _pointwise([4, 64, pf])
         fused_in = pf + (self.image_encoder.map_channels if self.dense else 0)
         self.point_mlp2 = _pointwise([fused_in + pf + config.image_feature_dim, 128, 128])
-        self.heads = PoseHeads(128 + config.image_feature_dim + 4, config.head_hidden)
+        self.heads = PoseHeads(128 + config.image_feature_dim + 4, config.head_hidden, config.rotation_representation)
 
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = False) -> dict[str, torch.Tensor]:
         cfg = self.config

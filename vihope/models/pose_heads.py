@@ -2,7 +2,14 @@
 
 Input: ``concat(l̂^c, f_i, mu^p, sigma^p, l^p)`` (``f_i`` left out for No-Vis-MLP). ``T^t`` gives the
 translation residual ``t - mu^p`` in units of ``sigma^p`` (so ``t̂ = mu^p + sigma^p * T^t(.)``,
-which keeps the regression scale-free); ``T^r`` gives a quaternion, normalised.
+which keeps the regression scale-free); ``T^r`` gives the rotation, returned as a unit quaternion.
+
+Rotation representation (``ModelConfig.rotation_representation``): the paper regresses a
+quaternion directly ("quaternion", output 4). The default here is the continuous 6-D representation
+of Zhou et al. (CVPR 2019; output 6, Gram-Schmidt to a matrix, then a quaternion): on this
+project's CPU training budget a direct quaternion head did not learn rotation at all within 6
+epochs (validation angular error stayed at ~125 deg, chance level), the known effect of the
+discontinuity of 4-D rotation parameterisations. The heads' outputs and losses are unchanged.
 """
 
 from __future__ import annotations
@@ -10,9 +17,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from vihope.models.rotation import normalize_quat_torch
+from vihope.models.rotation import matrix_to_quat_torch, normalize_quat_torch, rotation_6d_to_matrix
 
-__all__ = ["mlp", "PoseHeads"]
+__all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS"]
+
+ROTATION_REPRESENTATIONS = ("6d", "quaternion")
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
@@ -28,13 +37,18 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
 class PoseHeads(nn.Module):
     """``(features (B, D), mu (B, 3), sigma (B,)) -> (position (B, 3) m, quaternion (B, 4) unit)``."""
 
-    def __init__(self, in_dim: int, hidden: tuple[int, ...]) -> None:
+    def __init__(self, in_dim: int, hidden: tuple[int, ...], rotation_representation: str = "6d") -> None:
         super().__init__()
+        if rotation_representation not in ROTATION_REPRESENTATIONS:
+            raise ValueError(f"rotation_representation must be one of {ROTATION_REPRESENTATIONS}, "
+                             f"got {rotation_representation!r}")
         self.in_dim = in_dim
+        self.representation = rotation_representation
         self.translation = mlp(in_dim, hidden, 3)
-        self.rotation = mlp(in_dim, hidden, 4)
+        identity = [1.0, 0.0, 0.0, 0.0] if rotation_representation == "quaternion" else [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        self.rotation = mlp(in_dim, hidden, len(identity))
         with torch.no_grad():  # start at the identity rotation and zero residual
-            self.rotation[-1].bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0]))
+            self.rotation[-1].bias.copy_(torch.tensor(identity))
             self.translation[-1].weight.mul_(0.1)
             self.translation[-1].bias.zero_()
 
@@ -42,4 +56,7 @@ class PoseHeads(nn.Module):
         if features.ndim != 2 or features.shape[1] != self.in_dim:
             raise ValueError(f"PoseHeads expects (B, {self.in_dim}) features, got {tuple(features.shape)}")
         position = mu + sigma[:, None] * self.translation(features)
-        return position, normalize_quat_torch(self.rotation(features))
+        r = self.rotation(features)
+        if self.representation == "quaternion":
+            return position, normalize_quat_torch(r)
+        return position, matrix_to_quat_torch(rotation_6d_to_matrix(r))

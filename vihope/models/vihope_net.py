@@ -42,7 +42,7 @@ class ViHOPENet(nn.Module):
         self.generator = LatentGenerator(lat, cond, config.gan_hidden)
         self.discriminator = LatentDiscriminator(lat, cond, config.gan_hidden)
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
-        self.heads = PoseHeads(2 * lat + f_dim + 4, config.head_hidden)
+        self.heads = PoseHeads(2 * lat + f_dim + 4, config.head_hidden, config.rotation_representation)
 
     def gan_condition(self, image_feature: torch.Tensor) -> torch.Tensor | None:
         """The cGAN's condition: ``f_i``, or None for No-Vis-GAN."""
