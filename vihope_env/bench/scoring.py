@@ -9,9 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from vihope.filter import PoseFilter, PoseFilterConfig
+from vihope.filter import PoseFilter, PoseFilterConfig, fold_to_reference
 from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.metrics import add, add_s, angular_error_deg, position_error
+from vihope.symmetry import Symmetry
 
 __all__ = ["FrameErrors", "run_on_trajectory", "frame_errors", "subsample_tactile", "make_method"]
 
@@ -20,11 +21,15 @@ __all__ = ["FrameErrors", "run_on_trajectory", "frame_errors", "subsample_tactil
 class FrameErrors:
     """Per-frame errors of one method on one trajectory (NaN where the estimate was invalid).
 
-    Attributes (all (T,)): position (m), angular (deg), add (m), add_s (m), valid (bool), latency_ms.
+    Attributes (all (T,)): position (m), angular (deg, the paper's plain sign-invariant error),
+    angular_sym (deg, the error left after the object's declared symmetry: the estimate is replaced
+    by its symmetry-equivalent nearest the truth, except for near-symmetric objects, whose
+    appearance tells the symmetric poses apart), add (m), add_s (m), valid (bool), latency_ms.
     """
 
     position: np.ndarray
     angular: np.ndarray
+    angular_sym: np.ndarray
     add: np.ndarray
     add_s: np.ndarray
     valid: np.ndarray
@@ -66,18 +71,25 @@ def run_on_trajectory(estimator: Any, traj, filter_config: PoseFilterConfig | No
     return raw, filtered
 
 
-def frame_errors(estimates: list[PoseEstimate], true_poses: np.ndarray, model_points: np.ndarray) -> FrameErrors:
-    """Errors of ``estimates`` against ``true_poses`` (T, 7) with the object's model points (M, 3)."""
+def frame_errors(estimates: list[PoseEstimate], true_poses: np.ndarray, model_points: np.ndarray,
+                 symmetry: Symmetry | None = None) -> FrameErrors:
+    """Errors of ``estimates`` against ``true_poses`` (T, 7) with the object's model points (M, 3)
+    and symmetry metadata (for ``angular_sym``)."""
     est = np.stack([e.pose for e in estimates])
     valid = np.array([e.valid for e in estimates], bool)
     pos = position_error(true_poses[:, :3], est[:, :3])
     ang = angular_error_deg(true_poses[:, 3:], est[:, 3:])
+    if symmetry is not None and symmetry.is_symmetric and not symmetry.near_symmetric:
+        folded = np.stack([fold_to_reference(q, qt, symmetry) for q, qt in zip(est[:, 3:], true_poses[:, 3:])])
+        ang_sym = angular_error_deg(true_poses[:, 3:], folded)
+    else:
+        ang_sym = ang.copy()
     a = add(model_points, true_poses, est)
     s = add_s(model_points, true_poses, est)
     nan = ~valid
-    for arr in (pos, ang, a, s):
+    for arr in (pos, ang, ang_sym, a, s):
         arr[nan] = np.nan
-    return FrameErrors(pos, ang, a, s, valid, np.array([e.latency_ms for e in estimates], float))
+    return FrameErrors(pos, ang, ang_sym, a, s, valid, np.array([e.latency_ms for e in estimates], float))
 
 
 def subsample_tactile(frame: VisuoTactileFrame, budget: int, rng: np.random.Generator) -> VisuoTactileFrame:

@@ -40,10 +40,12 @@ def _summary(e: FrameErrors) -> dict[str, Any]:
     v = e.valid
     out = {"frames": int(len(v)), "valid_rate": float(v.mean()) if len(v) else float("nan"),
            "latency_ms_median": float(np.median(e.latency_ms)) if len(v) else float("nan")}
-    for key, scale in (("position", 100.0), ("angular", 1.0), ("add", 100.0), ("add_s", 100.0)):
+    for key, scale in (("position", 100.0), ("angular", 1.0), ("angular_sym", 1.0), ("add", 100.0),
+                       ("add_s", 100.0)):
         m, ci = mean_ci95(getattr(e, key)[v] * scale)
         out[key] = {"mean": m, "ci95": ci}
-    out["flip_rate"] = float(np.mean(e.angular[v] > FLIP_DEG)) if v.any() else float("nan")
+    # A flip: an error over FLIP_DEG that the object's declared symmetry does not excuse.
+    out["flip_rate"] = float(np.mean(e.angular_sym[v] > FLIP_DEG)) if v.any() else float("nan")
     return out
 
 
@@ -94,8 +96,8 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
         raw_all, flt_all = [], []
         for t in trajs:
             raw, flt = run_on_trajectory(est, t, fcfg)
-            raw_all.append(frame_errors(raw, t.poses, model_pts[t.object_name]))
-            flt_all.append(frame_errors(flt, t.poses, model_pts[t.object_name]))
+            raw_all.append(frame_errors(raw, t.poses, model_pts[t.object_name], t.symmetry))
+            flt_all.append(frame_errors(flt, t.poses, model_pts[t.object_name], t.symmetry))
             bar.update(1)
         per_method_errors[name] = {"raw": raw_all, "filtered": flt_all}
     bar.close()
@@ -114,9 +116,9 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
             s["symmetric_objects"] = _summary(e.select(is_sym))
             s["other_objects"] = _summary(e.select(~is_sym))
             s["per_object"] = {o: _summary(e.select(obj_of_frame == o)) for o in suite.objects}
-            s["vs_occlusion"] = binned_stats(occ, e.angular, list(suite.occlusion_bins))
+            s["vs_occlusion"] = binned_stats(occ, e.angular_sym, list(suite.occlusion_bins))
             s["vs_occlusion_position_cm"] = binned_stats(occ, e.position * 100, list(suite.occlusion_bins))
-            s["vs_tactile_contacts"] = binned_stats(ntac, e.angular, list(tac_edges))
+            s["vs_tactile_contacts"] = binned_stats(ntac, e.angular_sym, list(tac_edges))
             entry[mode] = s
             occ_series[f"{name} ({mode})"] = s["vs_occlusion"]
             tac_series[f"{name} ({mode})"] = s["vs_tactile_contacts"]
@@ -127,7 +129,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     results["tactile_budget_sweep"] = _budget_sweep(suite, methods, trajs, model_pts)
     results["tactile_resolution_sweep"] = {
         name: {str(r): _summary(FrameErrors.concat(
-            [frame_errors(run_on_trajectory(est, t, None)[0], t.poses, model_pts[t.object_name])
+            [frame_errors(run_on_trajectory(est, t, None)[0], t.poses, model_pts[t.object_name], t.symmetry)
              for t in recorded[r]])) for r in suite.tactile_resolutions}
         for name, est in methods.items()} if len(suite.tactile_resolutions) > 1 else {}
     results["loop_rate"] = _loop_rate(suite, methods, fcfg)
@@ -149,7 +151,8 @@ def _budget_sweep(suite, methods, trajs, model_pts) -> dict[str, Any]:
             errs = []
             for t in trajs:
                 sub = type(t)(**{**t.__dict__, "frames": [subsample_tactile(f, budget, rng) for f in t.frames]})
-                errs.append(frame_errors(run_on_trajectory(est, sub, None)[0], t.poses, model_pts[t.object_name]))
+                errs.append(frame_errors(run_on_trajectory(est, sub, None)[0], t.poses, model_pts[t.object_name],
+                                         t.symmetry))
             out[name][str(budget)] = _summary(FrameErrors.concat(errs))
     return out
 
@@ -181,21 +184,21 @@ def _loop_rate(suite, methods, fcfg) -> dict[str, Any]:
 
 
 def _plots(out: Path, occ_series, tac_series, results, per_method_errors, trajs, suite) -> None:
-    plot_binned(occ_series, "occlusion (fraction of silhouette hidden)", "angular error (deg)",
+    plot_binned(occ_series, "occlusion (fraction of silhouette hidden)", "angular sym. error (deg)",
                 out / "error_vs_occlusion.png")
-    plot_binned(tac_series, "taxels in contact", "angular error (deg)", out / "error_vs_tactile_contacts.png")
+    plot_binned(tac_series, "taxels in contact", "angular sym. error (deg)", out / "error_vs_tactile_contacts.png")
     sweep = results["tactile_budget_sweep"]
     if sweep:
-        series = {n: [{"lo": int(b), "hi": int(b), "n": s["frames"], "mean": s["angular"]["mean"],
-                       "ci": s["angular"]["ci95"]} for b, s in d.items()] for n, d in sweep.items()}
-        plot_binned(series, "tactile points given to the estimator", "angular error (deg)",
+        series = {n: [{"lo": int(b), "hi": int(b), "n": s["frames"], "mean": s["angular_sym"]["mean"],
+                       "ci": s["angular_sym"]["ci95"]} for b, s in d.items()] for n, d in sweep.items()}
+        plot_binned(series, "tactile points given to the estimator", "angular sym. error (deg)",
                     out / "error_vs_tactile_budget.png")
     for i, t in enumerate(trajs[: suite.time_series_trajectories]):
         series = {}
         for name, errs in per_method_errors.items():
-            series[f"{name} raw"] = errs["raw"][i].angular
-            series[f"{name} filtered"] = errs["filtered"][i].angular
-        plot_series(np.arange(len(t.frames)), series, "step", "angular error (deg)",
+            series[f"{name} raw"] = errs["raw"][i].angular_sym
+            series[f"{name} filtered"] = errs["filtered"][i].angular_sym
+        plot_series(np.arange(len(t.frames)), series, "step", "angular sym. error (deg)",
                     out / f"error_over_time_{i}_{t.object_name}.png")
 
 
@@ -208,48 +211,51 @@ def render_report(results: dict[str, Any], suite) -> str:
              f"{suite.tactile_resolutions[0]}; machine: {platform.machine()}, {results['seconds']} s.", ""]
     if results["skipped_methods"]:
         lines += [f"Skipped (not available): {', '.join(results['skipped_methods'])}", ""]
-    header = ["Method", "Filter", "Position (cm)", "Angular (deg)", "ADD (cm)", "ADD-S (cm)",
+    header = ["Method", "Filter", "Position (cm)", "Angular (deg)", "Angular sym. (deg)", "ADD (cm)", "ADD-S (cm)",
               f"Flip rate (>{FLIP_DEG:.0f} deg)", "Valid", "Latency (ms, median)"]
     rows = []
     for name, entry in results["methods"].items():
         for mode in ("raw", "filtered"):
             s = entry[mode]
-            rows.append([name, mode] + [_mc(s[k]) for k in ("position", "angular", "add", "add_s")]
+            rows.append([name, mode] + [_mc(s[k]) for k in ("position", "angular", "angular_sym", "add", "add_s")]
                         + [f"{100 * s['flip_rate']:.1f}%", f"{100 * s['valid_rate']:.0f}%",
                            f"{s['latency_ms_median']:.2f}"])
-    lines += ["## Methods", "", markdown_table(header, rows), ""]
+    lines += ["## Methods", "", "Angular: the paper's plain error. Angular sym.: what is left after the object's "
+              "declared symmetry (cans, boxes; not the near-symmetric mustard bottle, wrench, scissors, whose "
+              f"appearance tells the poses apart). Flip: angular sym. error over {FLIP_DEG:.0f} deg.", "",
+              markdown_table(header, rows), ""]
     rows = []
     for name, entry in results["methods"].items():
         r, f = entry["raw"], entry["filtered"]
         red = entry["flip_reduction_symmetric"]
         rows.append([name, f"{100 * r['symmetric_objects']['flip_rate']:.1f}%",
                      f"{100 * f['symmetric_objects']['flip_rate']:.1f}%", "n/a" if red is None else f"{100 * red:.0f}%",
-                     _mc(r["other_objects"]["angular"]), _mc(f["other_objects"]["angular"])])
+                     _mc(r["other_objects"]["angular_sym"]), _mc(f["other_objects"]["angular_sym"])])
     lines += ["## Flip suppression", "", "Symmetric and near-symmetric objects: flip rate raw vs filtered; "
-              "other objects: angular error raw vs filtered (deg).", "",
+              "other objects: angular sym. error raw vs filtered (deg).", "",
               markdown_table(["Method", "Flips raw", "Flips filtered", "Reduction", "Angular others raw",
                               "Angular others filtered"], rows), ""]
     rows = []
     for name, entry in results["methods"].items():
         for obj, s in entry["filtered"]["per_object"].items():
-            rows.append([name, obj, _mc(s["position"]), _mc(s["angular"]), _mc(s["add_s"]),
+            rows.append([name, obj, _mc(s["position"]), _mc(s["angular_sym"]), _mc(s["add_s"]),
                          f"{100 * s['flip_rate']:.1f}%"])
-    lines += ["## Per object (filtered)", "", markdown_table(["Method", "Object", "Position (cm)", "Angular (deg)",
+    lines += ["## Per object (filtered)", "", markdown_table(["Method", "Object", "Position (cm)", "Angular sym. (deg)",
                                                               "ADD-S (cm)", "Flip rate"], rows), ""]
     rows = [[n, f"{v['hz_median']:.1f}", f"{v['ms_median']:.1f}"] for n, v in results["loop_rate"].items()]
     lines += ["## Closed loop rate", "", "env.step with rendering + estimate + filter through `ViHOPEObservation`; "
               f"env.step alone: {results['env_step_ms_median']:.2f} ms (median).", "",
               markdown_table(["Method", "Hz (median)", "ms/step"], rows), ""]
     if results["tactile_budget_sweep"]:
-        rows = [[n, b, _mc(s["position"]), _mc(s["angular"])] for n, d in results["tactile_budget_sweep"].items()
+        rows = [[n, b, _mc(s["position"]), _mc(s["angular_sym"])] for n, d in results["tactile_budget_sweep"].items()
                 for b, s in d.items()]
         lines += ["## Tactile point budget (raw)", "", markdown_table(["Method", "Tactile points", "Position (cm)",
-                                                                       "Angular (deg)"], rows), ""]
+                                                                       "Angular sym. (deg)"], rows), ""]
     if results["tactile_resolution_sweep"]:
-        rows = [[n, r, _mc(s["position"]), _mc(s["angular"])] for n, d in results["tactile_resolution_sweep"].items()
+        rows = [[n, r, _mc(s["position"]), _mc(s["angular_sym"])] for n, d in results["tactile_resolution_sweep"].items()
                 for r, s in d.items()]
         lines += ["## Tactile resolution (raw)", "", markdown_table(["Method", "Taxels per side", "Position (cm)",
-                                                                     "Angular (deg)"], rows), ""]
+                                                                     "Angular sym. (deg)"], rows), ""]
     lines += ["Plots: `error_vs_occlusion.png`, `error_vs_tactile_contacts.png`, `error_vs_tactile_budget.png`, "
               "`error_over_time_*.png`. Every number: `results.json`.", ""]
     return "\n".join(lines)
