@@ -1,7 +1,8 @@
 """Environment speed: env.step/s for physics + tactile, for the full observation, and for the peer
 ``HandManipulateBlock_ContinuousTouchSensors-v1`` (Gymnasium-Robotics) in the same run.
 
-Speeds are medians over repeats (these machines are shared and noisy).
+Speeds are medians over repeats (these machines are shared and noisy); only ``env.step`` calls are
+timed (episode resets, which settle the grasp, are not), for our env and the peer alike.
 """
 
 from __future__ import annotations
@@ -28,12 +29,14 @@ steps, repeats = %d, %d
 rates = []
 zero = np.zeros(env.action_space.shape, np.float32)
 for _ in range(repeats):
-    t0 = time.perf_counter()
+    spent = 0.0
     for _ in range(steps):
+        t0 = time.perf_counter()
         _, _, term, trunc, _ = env.step(zero)
+        spent += time.perf_counter() - t0
         if term or trunc:
             env.reset()
-    rates.append(steps / (time.perf_counter() - t0))
+    rates.append(steps / spent)
 import mujoco
 print(json.dumps({"steps_per_s": float(np.median(rates)), "mujoco": mujoco.__version__}))
 """
@@ -51,12 +54,14 @@ def measure_env(steps: int = 200, repeats: int = 5, **make_kwargs: Any) -> dict[
         env.step(zero)
     rates = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        spent = 0.0  # env.step only: resets (grasp settling) are timed out, for the peer too
         for _ in range(steps):
+            t0 = time.perf_counter()
             _, _, term, trunc, _ = env.step(zero)
+            spent += time.perf_counter() - t0
             if term or trunc:
                 env.reset()
-        rates.append(steps / (time.perf_counter() - t0))
+        rates.append(steps / spent)
     env.close()
     return {"steps_per_s": float(np.median(rates)), "ms_per_step": float(1000.0 / np.median(rates))}
 
