@@ -106,3 +106,28 @@ def run_perf(peer_python: str | None = None, steps: int = 200, repeats: int = 5)
         result["physics_tactile_vs_peer"] = (result["physics_tactile"]["steps_per_s"]
                                              / result["peer"]["steps_per_s"])
     return result
+
+
+def measure_drop_rate(seeds: int = 10, trajectory: str = "mixed") -> dict[str, Any]:
+    """Share of scripted trajectories (zero actions) whose object leaves the hand, per object."""
+    import gymnasium as gym
+    import vihope_env  # noqa: F401
+    from vihope_env.objects.ycb_catalog import default_object_names
+
+    out: dict[str, Any] = {}
+    for name in default_object_names():
+        env = gym.make("ViHOPE-InHand-v0", object_name=name, trajectory=trajectory,
+                       modalities=("tactile", "proprio"))
+        zero = np.zeros(env.action_space.shape, np.float32)
+        dropped = 0
+        for seed in range(seeds):
+            env.reset(seed=seed)
+            while True:
+                _, _, term, trunc, _ = env.step(zero)
+                if term or trunc:
+                    dropped += int(term)
+                    break
+        env.close()
+        out[name] = dropped / seeds
+    out["all"] = float(np.mean([v for k, v in out.items()]))
+    return out

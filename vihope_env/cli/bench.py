@@ -14,6 +14,13 @@ def _perf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _drops(args: argparse.Namespace) -> int:
+    from vihope_env.bench.perf import measure_drop_rate
+
+    print(json.dumps(measure_drop_rate(args.seeds, args.trajectory), indent=2))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="vihope-bench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -23,6 +30,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--peer-python", default=None,
                    help="python with gymnasium-robotics + mujoco<=3.11 for the peer (default: this one)")
     p.set_defaults(func=_perf)
+    d = sub.add_parser("drops", help="share of scripted trajectories that drop the object, per object")
+    d.add_argument("--seeds", type=int, default=10)
+    d.add_argument("--trajectory", default="mixed")
+    d.set_defaults(func=_drops)
     for extra in _extra_commands():
         extra(sub)
     args = parser.parse_args(argv)
