@@ -23,7 +23,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from vihope.data.shards import fsync_dir, temp_path_for
+from vihope.data.shards import write_atomic
 from vihope.models import ModelConfig, build_model
 from vihope.preprocess import PreprocessConfig
 
@@ -42,18 +42,7 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     data = buf.getvalue()
     header = json.dumps({"format_version": CHECKPOINT_FORMAT_VERSION, "sha256": hashlib.sha256(data).hexdigest(),
                          "payload_bytes": len(data)}).encode() + b"\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_path_for(path)
-    try:
-        with open(tmp, "wb") as f:
-            f.write(_MAGIC + header + data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    fsync_dir(path.parent)
+    write_atomic(path, lambda f: f.write(_MAGIC + header + data))
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:

@@ -26,7 +26,7 @@ from typing import Iterator, Mapping, Sequence
 
 import numpy as np
 
-from vihope.data.shards import (fsync_dir, file_sha256, temp_path_for, validate_shard_arrays,
+from vihope.data.shards import (file_sha256, validate_shard_arrays, write_atomic,
                                 write_shard)
 from vihope.preprocess import PreprocessConfig
 from vihope.symmetry import Symmetry
@@ -47,13 +47,7 @@ def shard_file_name(split: str, index: int) -> str:
 
 def write_json_atomic(path: Path, obj: object) -> None:
     """Write JSON to ``path`` via a temporary file + fsync + ``os.replace``."""
-    tmp = temp_path_for(path)
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
+    write_atomic(path, lambda f: f.write(json.dumps(obj, indent=1).encode()))
 
 
 def read_manifest(root: str | os.PathLike) -> dict:
@@ -97,14 +91,7 @@ def write_objects(path: str | os.PathLike, object_names: Sequence[str], samples:
             if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] == 0:
                 raise ValueError(f"{object_names[i]}: {attr} must have shape (N>0, 3), got {a.shape}")
             arrays[f"{attr}_{i}"] = a
-    path = Path(path)
-    tmp = temp_path_for(path)
-    with open(tmp, "wb") as f:
-        np.savez_compressed(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
+    write_atomic(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def read_objects(path: str | os.PathLike) -> tuple[list[str], list[dict[str, np.ndarray]]]:

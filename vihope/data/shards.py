@@ -33,7 +33,7 @@ import io
 import os
 import zipfile
 from pathlib import Path
-from typing import Mapping
+from typing import BinaryIO, Callable, Mapping
 
 import numpy as np
 
@@ -65,6 +65,27 @@ _META_KEYS = ("__format_version__", "__checksum__", "split")
 def temp_path_for(path: Path) -> Path:
     """Hidden temporary name in ``path``'s folder, tagged with this process id (never ``*.npz``)."""
     return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def write_atomic(path: str | os.PathLike, write: "Callable[[BinaryIO], None]") -> None:
+    """Write a file so that readers see either nothing/the old file or the complete new one.
+
+    ``write(f)`` fills a hidden temporary file in the same folder (binary mode); it is fsynced and
+    renamed over ``path``, and the folder entry is flushed. A failure leaves no temporary behind.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temp_path_for(path)
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    fsync_dir(path.parent)
 
 
 def fsync_dir(folder: Path) -> None:
@@ -167,18 +188,7 @@ def write_shard(path: str | os.PathLike, arrays: Mapping[str, object]) -> None:
     payload["split"] = np.array(split)
     payload["__format_version__"] = np.array(SHARD_FORMAT_VERSION, dtype=np.int64)
     payload["__checksum__"] = np.array(_checksum({**data, "split": payload["split"]}))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_path_for(path)
-    try:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    fsync_dir(path.parent)
+    write_atomic(path, lambda f: np.savez_compressed(f, **payload))
 
 
 def read_shard(path: str | os.PathLike) -> dict[str, np.ndarray]:

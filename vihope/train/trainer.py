@@ -28,7 +28,7 @@ from tqdm.auto import tqdm
 
 from vihope.checkpoint import load_checkpoint, model_payload, save_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.data.shards import fsync_dir, temp_path_for
+from vihope.data.shards import write_atomic
 from vihope.models import ModelConfig, build_model
 from vihope.train.augment import augment_images
 from vihope.train.config import TrainConfig
@@ -133,11 +133,7 @@ class Trainer:
         for row in self.history:
             w.writerow({k: row.get(k, "") for k in CSV_COLUMNS})
         for name, text in (("metrics.csv", buf.getvalue()), ("metrics.json", json.dumps(self.history, indent=1))):
-            path = self.out_dir / name
-            tmp = temp_path_for(path)
-            tmp.write_text(text)
-            os.replace(tmp, path)
-        fsync_dir(self.out_dir)
+            write_atomic(self.out_dir / name, lambda f, text=text: f.write(text.encode()))
 
     # ------------------------------------------------------------ training
     def _epoch_indices(self) -> torch.Tensor:
