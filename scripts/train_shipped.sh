@@ -12,9 +12,11 @@ vihope-train "${common[@]}" --out runs/vihope_default --export assets/checkpoint
 vihope-train "${common[@]}" --out runs/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train "${common[@]}" --out runs/no_shape_completion --ablation no_shape_completion \
              --export assets/checkpoints/no_shape_completion.pt
+vihope-train --data "$DATA" --preset default --pose-epochs 12 --e2e-epochs 10 --threads 2 --no-progress \
+             --out runs/no_tactile --ablation no_tactile --export assets/checkpoints/no_tactile.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 6 --e2e-epochs 4 --threads 1 --no-progress \
              --out runs/densefusion --model densefusion --export assets/checkpoints/densefusion.pt
 vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --threads 1 --no-progress \
              --out runs/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
-vihope-eval --data "$DATA" --split test --out runs/eval_test --threads 1 --checkpoint assets/checkpoints/*.pt
+vihope-eval --data "$DATA" --split test --out runs/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
 vihope-bench tune-filter --suite quick --out assets/filter/pose_filter_tuned.json
