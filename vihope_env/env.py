@@ -19,7 +19,8 @@ import numpy as np
 import mujoco
 
 from vihope.geometry import quat_from_rotvec, quat_multiply, quat_normalize
-from vihope_env.camera import CameraConfig, CameraRenderer, mujoco_to_opencv_camera
+from vihope_env.camera import (CameraConfig, CameraRenderer, corrupt_mask, intrinsics_from_fovy,
+                               mujoco_to_opencv_camera)
 from vihope_env.config import EnvConfig
 from vihope_env.hand.constants import PAD_HALF_SIZES, PAD_NAMES
 from vihope_env.objects.samples import object_samples
@@ -280,7 +281,6 @@ class InHandEnv(gym.Env):
                 if k in imgs:
                     obs[k] = imgs[k]
             if "mask" in obs and self.camera_config.mask_noise > 0:
-                from vihope_env.camera import corrupt_mask
                 obs["mask"] = corrupt_mask(obs["mask"], rng, self.camera_config.mask_noise,
                                            self.camera_config.mask_noise_pixels)
             occlusion = float(imgs.get("occlusion", float("nan")))
@@ -304,7 +304,6 @@ class InHandEnv(gym.Env):
 
     def intrinsics(self) -> np.ndarray:
         """``K`` (3, 3) of the main camera (OpenCV convention)."""
-        from vihope_env.camera import intrinsics_from_fovy
         sim = (self._world or self._worlds[self._object_choices[0]]).sim
         return intrinsics_from_fovy(float(sim.model.cam_fovy[sim.camera_id]),
                                     self.camera_config.width, self.camera_config.height)

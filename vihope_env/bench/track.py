@@ -8,6 +8,7 @@ number of tactile points, vs tactile point budget, over time).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -19,7 +20,7 @@ import numpy as np
 
 from vihope.filter import PoseFilterConfig
 from vihope.metrics import mean_ci95
-from vihope.report import binned_stats, format_mean_ci, markdown_table, plot_binned, plot_series, write_json
+from vihope.report import binned_stats, markdown_table, plot_binned, plot_series, write_json
 from vihope_env.bench.rollout import record_trajectories
 from vihope_env.bench.scoring import FrameErrors, frame_errors, make_method, run_on_trajectory, subsample_tactile
 from vihope_env.bench.suite import load_suite
@@ -150,7 +151,7 @@ def _budget_sweep(suite, methods, trajs, model_pts) -> dict[str, Any]:
             rng = np.random.default_rng(budget)
             errs = []
             for t in trajs:
-                sub = type(t)(**{**t.__dict__, "frames": [subsample_tactile(f, budget, rng) for f in t.frames]})
+                sub = dataclasses.replace(t, frames=[subsample_tactile(f, budget, rng) for f in t.frames])
                 errs.append(frame_errors(run_on_trajectory(est, sub, None)[0], t.poses, model_pts[t.object_name],
                                          t.symmetry))
             out[name][str(budget)] = _summary(FrameErrors.concat(errs))
