@@ -5,8 +5,11 @@ import math
 import pytest
 import torch
 
+from vihope.data.library import _symmetry_tables
 from vihope.losses import (jaccard_loss, lsgan_discriminator_loss, lsgan_generator_loss, point_cloud_distances,
-                           point_cloud_loss)
+                           point_cloud_loss, symmetric_rotation_loss)
+from vihope.models.rotation import quat_to_matrix_torch
+from vihope.symmetry import Symmetry
 
 
 def test_jaccard_hand_computed():
@@ -60,3 +63,37 @@ def test_point_cloud_distances_mixed_batch_and_gradient():
     assert q.grad is not None and torch.isfinite(q.grad).all() and q.grad.abs().sum() > 0
     with pytest.raises(ValueError, match=r"\(B, M, 3\)"):
         point_cloud_loss(torch.zeros(2, 3), ident, torch.zeros(2, 3), ident, torch.zeros(2, 3))
+
+
+def _rot(axis: tuple[float, float, float], deg: float) -> torch.Tensor:
+    a = torch.tensor(axis, dtype=torch.float32)
+    h = math.radians(deg) / 2
+    return quat_to_matrix_torch(torch.cat([torch.tensor([math.cos(h)]), math.sin(h) * a])[None])[0]
+
+
+def test_symmetric_rotation_loss_hand_computed():
+    box = Symmetry(discrete=((0.0, 1.0, 0.0, 0.0),))                       # 180 deg about x
+    can = Symmetry(axis=(0.0, 0.0, 1.0))
+    near = Symmetry(discrete=((0.0, 1.0, 0.0, 0.0),), near_symmetric=True)   # flips are errors
+    rots, axis, has_axis = _symmetry_tables((Symmetry(), box, can, near))
+    assert rots.shape == (4, 2, 3, 3) and has_axis.tolist() == [False, False, True, False]
+    r_true = _rot((0.3, -0.5, 0.8), 70.0)[None].repeat(4, 1, 1)
+    flip_x = _rot((1.0, 0.0, 0.0), 180.0)
+    spin_z = _rot((0.0, 0.0, 1.0), 123.0)
+
+    def loss(i: int, r_est: torch.Tensor) -> float:
+        return float(symmetric_rotation_loss(r_est[None], r_true[i:i + 1], rots[i:i + 1], axis[i:i + 1],
+                                             has_axis[i:i + 1]))
+
+    assert loss(0, r_true[0]) == pytest.approx(0.0, abs=1e-6)
+    assert loss(0, r_true[0] @ flip_x) == pytest.approx(8.0, abs=1e-4)      # ||R - R F||^2 = 2 * 4 for a half turn
+    assert loss(1, r_true[1] @ flip_x) == pytest.approx(0.0, abs=1e-5)      # the box's symmetry: no error
+    assert loss(2, r_true[2] @ spin_z) == pytest.approx(0.0, abs=1e-5)      # any turn about the can's axis
+    assert loss(3, r_true[3] @ flip_x) == pytest.approx(8.0, abs=1e-4)      # near-symmetric: the flip counts
+    tilt = _rot((1.0, 0.0, 0.0), 90.0)
+    assert loss(2, r_true[2] @ tilt) == pytest.approx(3.0 * 2.0, abs=1e-4)  # axis turned by 90 deg: 3 * |a - a'|^2
+    r_est = (r_true[0] @ _rot((0.0, 1.0, 0.0), 40.0)).requires_grad_(True)
+    symmetric_rotation_loss(r_est[None], r_true[:1], rots[:1], axis[:1], has_axis[:1]).backward()
+    assert torch.isfinite(r_est.grad).all() and float(r_est.grad.abs().sum()) > 0
+    with pytest.raises(ValueError, match="sym_rotations"):
+        symmetric_rotation_loss(r_true, r_true, rots[:2], axis, has_axis)

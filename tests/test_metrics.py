@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 
 from vihope.geometry import quat_from_axis_angle, quat_multiply, random_quaternion
+from vihope.symmetry import Symmetry
 from vihope.metrics import (
     add,
     add_s,
     angular_error_deg,
+    angular_error_sym_deg,
     flip_rate,
     fscore,
     mean_ci95,
@@ -54,6 +56,25 @@ def test_angular_error_known_angle():
     np.testing.assert_allclose(angular_error_deg(q0, q1), [30.0], atol=1e-9)
     flip = quat_from_axis_angle(np.array([[1.0, 0.0, 0.0]]), np.array([np.pi]))
     np.testing.assert_allclose(angular_error_deg(q0, flip), [180.0], atol=1e-6)
+
+
+def test_angular_error_sym_folds_symmetries_but_not_near_symmetric_flips():
+    rng = np.random.default_rng(3)
+    q = random_quaternion(rng, 6)
+    spin = quat_from_axis_angle(np.tile([0.0, 0.0, 1.0], (6, 1)), rng.uniform(0, 2 * np.pi, 6))
+    small = quat_from_axis_angle(np.tile([1.0, 0.0, 0.0], (6, 1)), np.full(6, np.radians(10.0)))
+    est = quat_multiply(quat_multiply(q, spin), small)          # any turn about the axis, then 10 deg off it
+    can = Symmetry(axis=(0.0, 0.0, 1.0))
+    np.testing.assert_allclose(angular_error_sym_deg(q, est, can), 10.0, atol=1e-6)
+    assert np.all(angular_error_deg(q, est) >= 10.0 - 1e-6)
+    flip = np.tile([0.0, 1.0, 0.0, 0.0], (6, 1))               # 180 deg about x
+    box = Symmetry(discrete=((0.0, 1.0, 0.0, 0.0),))
+    np.testing.assert_allclose(angular_error_sym_deg(q, -quat_multiply(q, flip), box), 0.0, atol=1e-6)
+    near = Symmetry(discrete=((0.0, 1.0, 0.0, 0.0),), near_symmetric=True)  # appearance breaks it: a flip is wrong
+    np.testing.assert_allclose(angular_error_sym_deg(q, quat_multiply(q, flip), near), 180.0, atol=1e-5)
+    np.testing.assert_allclose(angular_error_sym_deg(q, est, None), angular_error_deg(q, est))
+    with pytest.raises(ValueError, match="q_est"):
+        angular_error_sym_deg(q, est[:, :3], can)
 
 
 def test_add_identity_is_zero_and_translation_offset():

@@ -6,6 +6,7 @@ import json
 import pytest
 import torch
 
+from vihope.checkpoint import load_checkpoint
 from vihope.cli.train import main as train_main
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.synthetic import make_synthetic_dataset
@@ -54,6 +55,44 @@ def test_frozen_modules_do_not_change(root):
         changed = not torch.equal(before[name], after[name])
         frozen = name.startswith(("encoder.", "decoder.", "heads."))
         assert changed != frozen or "num_batches" in name or not before[name].is_floating_point(), name
+
+
+def test_rotation_weight_adds_the_symmetric_rotation_loss(root):
+    ds = VisuoTactileDataset(root, "train")
+    batch = ds.batch(torch.arange(8))
+    lib = ds.library
+    totals = []
+    for weight in (0.0, 10.0):
+        model = build_model(ModelConfig(), seed=0)  # same initial weights for both weights
+        opts = configure_stage(model, Stage("pose", 1, 1e-9))
+        tc = TrainConfig(batch_size=8, rotation_weight=weight)
+        logs = train_step(model, "pose", batch, opts, lib, tc, torch.Generator().manual_seed(0))
+        totals.append(logs)
+    # the point-cloud term is the same; the total grows by weight * rotation loss (> 0 for an untrained head)
+    assert totals[0]["point"] == pytest.approx(totals[1]["point"], rel=1e-5)
+    assert totals[0]["loss"] == pytest.approx(TrainConfig().beta * totals[0]["point"], rel=1e-5)
+    assert totals[1]["loss"] > totals[0]["loss"] + 1.0
+
+
+def test_stage_snapshots_and_warm_start_of_an_ablation(trained, root, tmp_path):
+    out, trainer = trained
+    for name in ("ae", "gan", "pose", "e2e"):
+        assert (out / f"stage_{name}.pt").exists(), name
+    tc = TrainConfig(ae_epochs=0, gan_epochs=0, pose_epochs=1, e2e_epochs=0, batch_size=8, samples_per_epoch=8,
+                     val_samples=8)
+    warm = Trainer(ModelConfig(no_vis_mlp=True), tc, root, tmp_path / "nvm", progress=False, threads=1,
+                   init_from=out / "stage_gan.pt", init_modules=["encoder", "decoder", "generator", "image_encoder"])
+    source = load_checkpoint(out / "stage_gan.pt")["state_dict"]
+    own = warm.model.state_dict()
+    assert torch.equal(own["encoder.fc.weight"], source["encoder.fc.weight"])
+    assert not any(k.startswith("heads.") for k in warm.warm_start["loaded"])   # not asked for (and another shape)
+    warm.run()
+    after = warm.model.state_dict()
+    gen = [k for k in after if k.startswith("generator.") and after[k].is_floating_point()]
+    assert gen and all(torch.equal(after[k], source[k]) for k in gen)     # taken, and frozen in the pose stage
+    with pytest.raises(ValueError, match="not modules of this model"):
+        Trainer(ModelConfig(), tc, root, tmp_path / "bad", progress=False, init_from=out / "stage_gan.pt",
+                init_modules=["encoderz"])
 
 
 def test_tiny_run_lowers_the_losses_and_writes_logs(trained):
@@ -107,6 +146,9 @@ def test_train_config_validation():
         TrainConfig(lr_gan=0.0)
     with pytest.raises(ValueError, match="unknown preset"):
         preset("huge")
+    with pytest.raises(ValueError, match="rotation_weight"):
+        TrainConfig(rotation_weight=-1.0)
+    assert preset("paper").rotation_weight == 0.0 and preset("default").rotation_weight > 0
     assert TrainConfig.from_dict(TINY.to_dict()) == TINY
 
 

@@ -1,4 +1,5 @@
-"""Losses of the paper: soft Jaccard (Eqs. 1, 4), LSGAN (Eqs. 2, 3) and the point-cloud loss (Eq. 6).
+"""Losses of the paper: soft Jaccard (Eqs. 1, 4), LSGAN (Eqs. 2, 3) and the point-cloud loss (Eq. 6),
+plus this project's auxiliary symmetric rotation loss.
 
 All return scalar tensors (batch means) unless noted.
 """
@@ -10,7 +11,7 @@ import torch
 from vihope.models.rotation import quat_to_matrix_torch
 
 __all__ = ["jaccard_loss", "lsgan_discriminator_loss", "lsgan_generator_loss", "point_cloud_distances",
-           "point_cloud_loss"]
+           "point_cloud_loss", "symmetric_rotation_loss"]
 
 
 def jaccard_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
@@ -72,3 +73,35 @@ def point_cloud_loss(model_points: torch.Tensor, q_true: torch.Tensor, t_true: t
                      t_est: torch.Tensor, symmetric: torch.Tensor | None = None) -> torch.Tensor:
     """Mean of :func:`point_cloud_distances` over the batch (Eq. 6; ADD-S on symmetric rows)."""
     return point_cloud_distances(model_points, q_true, t_true, q_est, t_est, symmetric).mean()
+
+
+def symmetric_rotation_loss(r_est: torch.Tensor, r_true: torch.Tensor, sym_rotations: torch.Tensor,
+                            sym_axis: torch.Tensor, has_axis: torch.Tensor) -> torch.Tensor:
+    """Squared Frobenius rotation error, minimised over each object's symmetries (batch mean).
+
+    Per sample, the loss is ``min_k ||R_est - R_true S_k||_F^2`` over the discrete symmetries ``S_k``
+    (identity included); for an object with a continuous axis ``a`` only the axis direction counts,
+    ``min_k 3 ||R_est a - R_true S_k a||^2`` (scaled by 3 to match the full-matrix range [0, 12]).
+    Unlike the point-cloud loss it does not shrink with the object's size and has no flat regions
+    far from the optimum, which makes rotation learnable on a short CPU budget (see the model card).
+
+    Args:
+        r_est, r_true: ``(B, 3, 3)`` rotation matrices.
+        sym_rotations: ``(B, K, 3, 3)`` symmetry rotations per sample (identity-padded).
+        sym_axis: ``(B, 3)`` unit axes; has_axis: ``(B,)`` bool, True where the axis applies.
+    """
+    if r_est.shape != r_true.shape or r_est.shape[-2:] != (3, 3):
+        raise ValueError(f"r_est and r_true must both be (B, 3, 3), got {tuple(r_est.shape)} and {tuple(r_true.shape)}")
+    b = r_est.shape[0]
+    if sym_rotations.ndim != 4 or sym_rotations.shape[0] != b or sym_rotations.shape[-2:] != (3, 3):
+        raise ValueError(f"sym_rotations must be (B={b}, K, 3, 3), got {tuple(sym_rotations.shape)}")
+    if sym_axis.shape != (b, 3) or has_axis.shape != (b,):
+        raise ValueError(f"sym_axis must be (B={b}, 3) and has_axis (B,), got {tuple(sym_axis.shape)} and "
+                         f"{tuple(has_axis.shape)}")
+    cand = r_true[:, None] @ sym_rotations                                     # (B, K, 3, 3)
+    full = ((r_est[:, None] - cand) ** 2).sum(dim=(-1, -2))                    # (B, K)
+    est_axis = (r_est @ sym_axis[..., None])[..., 0]                           # (B, 3)
+    true_axis = (cand @ sym_axis[:, None, :, None])[..., 0]                    # (B, K, 3)
+    axis_only = 3.0 * ((est_axis[:, None] - true_axis) ** 2).sum(dim=-1)       # (B, K)
+    per = torch.where(has_axis[:, None], axis_only, full)
+    return per.min(dim=1).values.mean()

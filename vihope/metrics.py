@@ -7,6 +7,8 @@ the paper's normalised frame (a grid over ``[-extent, extent]^3``).
 Conventions, fixed here once:
 
 - angular error is sign-invariant, ``arccos(clip(2<q, q_hat>^2 - 1))`` (q and -q are one rotation);
+  the symmetric angular error ("Angular-S") first folds the estimate onto the symmetry-equivalent
+  nearest the truth (geometric symmetries; near-symmetric objects keep the plain error);
 - ADD is the mean distance between corresponding transformed model points; ADD-S the mean distance
   from each estimated model point to the closest true model point (symmetry-aware);
 - voxel IoU of two empty grids is 1.0 (they agree perfectly);
@@ -26,10 +28,12 @@ from scipy.spatial import cKDTree
 from scipy.stats import t as student_t
 
 from vihope.geometry import angular_error, quat_to_matrix
+from vihope.symmetry import Symmetry, fold_to_reference
 
 __all__ = [
     "position_error",
     "angular_error_deg",
+    "angular_error_sym_deg",
     "add",
     "add_s",
     "voxel_iou",
@@ -68,6 +72,24 @@ def angular_error_deg(q_true: np.ndarray, q_est: np.ndarray) -> np.ndarray:
     b = _as_batch(q_est, 4, "q_est")
     _same_length(a, b, "q_true", "q_est")
     return np.degrees(angular_error(a, b))
+
+
+def angular_error_sym_deg(q_true: np.ndarray, q_est: np.ndarray, symmetry: Symmetry | None) -> np.ndarray:
+    """Rotation errors ``(N,)`` in degrees after the object's geometric symmetry.
+
+    Each estimate is replaced by its symmetry-equivalent nearest the truth
+    (:func:`vihope.symmetry.fold_to_reference`) before :func:`angular_error_deg`; for an object
+    without symmetry, or a ``near_symmetric`` one (whose appearance tells the symmetric poses apart,
+    so a flip is a real error), this is the plain error. This is the rotation counterpart of ADD-S:
+    a can turned about its axis is not wrong.
+    """
+    a = _as_batch(q_true, 4, "q_true")
+    b = _as_batch(q_est, 4, "q_est")
+    _same_length(a, b, "q_true", "q_est")
+    if symmetry is None or not symmetry.is_symmetric or symmetry.near_symmetric:
+        return angular_error_deg(a, b)
+    folded = np.stack([fold_to_reference(e, t, symmetry) for e, t in zip(b, a)]) if len(a) else b
+    return angular_error_deg(a, folded)
 
 
 def _check_model_and_poses(model_points: np.ndarray, pose_true: np.ndarray,

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from vihope.geometry import quat_canonical, quat_from_axis_angle, quat_multiply
+from vihope.geometry import quat_canonical, quat_conjugate, quat_from_axis_angle, quat_multiply, quat_normalize
 
-__all__ = ["Symmetry"]
+__all__ = ["Symmetry", "fold_to_reference"]
 
 
 @dataclass(frozen=True)
@@ -67,3 +68,49 @@ class Symmetry:
         return Symmetry(discrete=tuple(tuple(float(x) for x in q) for q in d.get("discrete", ())),
                         axis=None if d.get("axis") is None else tuple(float(x) for x in d["axis"]),
                         near_symmetric=bool(d.get("near_symmetric", False)))
+
+
+def _unit_axis(symmetry: Symmetry | None) -> np.ndarray | None:
+    if symmetry is None or symmetry.axis is None:
+        return None
+    a = np.asarray(symmetry.axis, dtype=np.float64)
+    return a / np.linalg.norm(a)
+
+
+def _discrete_set(symmetry: Symmetry | None) -> np.ndarray:
+    base = [np.array([1.0, 0.0, 0.0, 0.0])]
+    if symmetry is not None:
+        base += [quat_normalize(np.asarray(q, dtype=np.float64)) for q in symmetry.discrete]
+    return np.stack(base)
+
+
+def fold_to_reference(q: np.ndarray, q_ref: np.ndarray, symmetry: Symmetry | None) -> np.ndarray:
+    """The symmetry-equivalent of ``q`` nearest ``q_ref``, sign-aligned to ``q_ref`` (``(4,)`` wxyz).
+
+    Candidates are ``q * R_axis(theta) * S`` for every discrete ``S`` (identity included) and, with a
+    continuous axis, the angle ``theta`` that maximises ``|<q_ref, candidate>|`` (closed form).
+    Without symmetry this is just the sign alignment.
+    """
+    q_ref = quat_normalize(q_ref)
+    q = quat_normalize(q)
+    if float(np.dot(q, q_ref)) < 0.0:  # align the sign first: q and -q then follow one path, bit for bit
+        q = -q
+    base = _discrete_set(symmetry)
+    axis = _unit_axis(symmetry)
+    d = quat_multiply(quat_conjugate(q_ref), q)  # the residual rotation, body frame of q_ref
+    s_conj = quat_conjugate(base)
+    if axis is None:
+        scores = np.abs(quat_multiply(d[None], base)[:, 0])
+        best = int(np.argmax(scores))
+        cand = quat_multiply(q, base[best])
+    else:
+        # w of d * R_axis(theta) * S is A cos(theta/2) + B sin(theta/2), A = <d, S*>, B = <d*(0, a), S*>
+        da = quat_multiply(d, np.concatenate([[0.0], axis]))
+        a_coef = s_conj @ d
+        b_coef = s_conj @ da
+        best = int(np.argmax(np.hypot(a_coef, b_coef)))
+        half = math.atan2(b_coef[best], a_coef[best])
+        r_axis = np.concatenate([[math.cos(half)], math.sin(half) * axis])
+        cand = quat_multiply(quat_multiply(q, r_axis), base[best])
+    cand = quat_normalize(cand)
+    return -cand if float(np.dot(cand, q_ref)) < 0.0 else cand

@@ -7,6 +7,8 @@ Examples::
     vihope-train --data data/ --out runs/vita --model vita
     vihope-train --data data/ --out runs/vihope --resume          # continue after the last epoch
     vihope-train --data data/ --out runs/vihope --export assets/checkpoints/vihope_default.pt
+    vihope-train --data data/ --out runs/no_vis_mlp --ablation no_vis_mlp --ae-epochs 0 --gan-epochs 0 \
+        --init-from runs/vihope/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder
 """
 
 from __future__ import annotations
@@ -39,10 +41,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="training seed (default: the preset's, 0)")
     for stage in ("ae", "gan", "pose", "e2e"):
         p.add_argument(f"--{stage}-epochs", type=int, default=None, help=f"override the {stage} stage's epochs")
+    p.add_argument("--rotation-weight", type=float, default=None,
+                   help="weight of the auxiliary symmetric rotation loss (default: the preset's; paper: 0)")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--samples-per-epoch", type=int, default=None)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest on a shared 2-core CPU)")
     p.add_argument("--resnet34-weights", default=None, help="local torchvision ResNet-34 state dict (needs torchvision)")
+    p.add_argument("--init-from", default=None,
+                   help="initialise matching weights from this checkpoint (e.g. RUN/stage_ae.pt of the full model)")
+    p.add_argument("--init-modules", default=None,
+                   help="comma-separated top-level modules taken from --init-from (default: all that match)")
     p.add_argument("--export", default=None, help="copy the final model.pt to this path when training ends")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
@@ -54,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {k: v for k, v in {"ae_epochs": args.ae_epochs, "gan_epochs": args.gan_epochs,
                                    "pose_epochs": args.pose_epochs, "e2e_epochs": args.e2e_epochs,
                                    "batch_size": args.batch_size, "samples_per_epoch": args.samples_per_epoch,
-                                   "seed": args.seed}.items() if v is not None}
+                                   "seed": args.seed, "rotation_weight": args.rotation_weight}.items()
+                 if v is not None}
     try:
         train_config = preset(args.preset, **overrides)
         model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,
@@ -62,7 +71,13 @@ def main(argv: list[str] | None = None) -> int:
         objects = None if args.objects is None else [o.strip() for o in args.objects.split(",") if o.strip()]
         trainer = Trainer(model_config, train_config, args.data, args.out, objects=objects,
                           command="vihope-train " + " ".join(argv if argv is not None else sys.argv[1:]),
-                          progress=not args.no_progress, threads=args.threads)
+                          progress=not args.no_progress, threads=args.threads, init_from=args.init_from,
+                          init_modules=None if args.init_modules is None else
+                          [m.strip() for m in args.init_modules.split(",") if m.strip()])
+        if args.init_from is not None:
+            ws = trainer.warm_start
+            print(f"warm start from {args.init_from}: {len(ws['loaded'])} tensors loaded, "
+                  f"{len(ws['skipped'])} left at their initial values")
         final = trainer.run(resume=args.resume)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"vihope-train: error: {e}", file=sys.stderr)

@@ -3,7 +3,8 @@
 Loaded from ``objects.npz`` + the manifest: ``target_points`` (surface + interior samples, for the
 complete-shape voxels), ``model_points`` (for the ADD / ADD-S point-cloud loss) and which objects
 use ADD-S (symmetric and not ``near_symmetric``: near-symmetric objects keep ADD, since their
-appearance disambiguates them).
+appearance disambiguates them), and the same symmetries as rotation-matrix tables for the symmetric
+rotation loss (:func:`vihope.losses.symmetric_rotation_loss`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 import torch
 
 from vihope.data.manifest import OBJECTS_NAME, read_manifest, read_objects
+from vihope.geometry import quat_normalize, quat_to_matrix
 from vihope.symmetry import Symmetry
 
 __all__ = ["ObjectLibrary"]
@@ -38,6 +40,11 @@ class ObjectLibrary:
         model_points: ``(O, M, 3)`` float32 object-frame model points for ADD (``M`` = the
             smallest count over objects; others are evenly subsampled).
         use_add_s: ``(O,)`` bool, symmetric and not near-symmetric.
+        symmetry_rotations: ``(O, K, 3, 3)`` float32 object-frame rotations ``S`` that leave each
+            object unchanged (identity first, padded with identities; identity only for objects
+            without symmetry or near-symmetric ones, whose flips are real errors).
+        symmetry_axis: ``(O, 3)`` float32 unit axis of a continuous symmetry (zeros where none).
+        has_symmetry_axis: ``(O,)`` bool, a continuous axis is used in the loss.
     """
 
     names: tuple[str, ...]
@@ -45,6 +52,9 @@ class ObjectLibrary:
     target_points: torch.Tensor
     model_points: torch.Tensor
     use_add_s: torch.Tensor
+    symmetry_rotations: torch.Tensor
+    symmetry_axis: torch.Tensor
+    has_symmetry_axis: torch.Tensor
 
     @staticmethod
     def load(root: str | os.PathLike, max_target_points: int | None = None) -> "ObjectLibrary":
@@ -74,7 +84,24 @@ class ObjectLibrary:
         m = min(o["model_points"].shape[0] for o in objs)
         model = np.stack([_even_subset(np.asarray(o["model_points"], np.float32), m) for o in objs])
         add_s = torch.tensor([s.is_symmetric and not s.near_symmetric for s in symmetries], dtype=torch.bool)
-        return ObjectLibrary(tuple(names), tuple(symmetries), torch.from_numpy(padded), torch.from_numpy(model), add_s)
+        rots, axis, has_axis = _symmetry_tables(symmetries)
+        return ObjectLibrary(tuple(names), tuple(symmetries), torch.from_numpy(padded), torch.from_numpy(model), add_s,
+                             rots, axis, has_axis)
 
     def __len__(self) -> int:
         return len(self.names)
+
+
+def _symmetry_tables(symmetries: tuple[Symmetry, ...]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(O, K, 3, 3)`` discrete symmetry rotations, ``(O, 3)`` axes, ``(O,)`` has-axis flags (see the class)."""
+    used = [s if (s.is_symmetric and not s.near_symmetric) else Symmetry() for s in symmetries]
+    k = 1 + max((len(s.discrete) for s in used), default=0)
+    rots = np.tile(np.eye(3, dtype=np.float32), (len(used), k, 1, 1))
+    axis = np.zeros((len(used), 3), np.float32)
+    for o, s in enumerate(used):
+        for j, q in enumerate(s.discrete):
+            rots[o, j + 1] = quat_to_matrix(quat_normalize(np.asarray(q, np.float64)))
+        if s.axis is not None:
+            axis[o] = np.asarray(s.axis, np.float64) / np.linalg.norm(s.axis)
+    has_axis = torch.tensor([s.axis is not None for s in used], dtype=torch.bool)
+    return torch.from_numpy(rots), torch.from_numpy(axis), has_axis

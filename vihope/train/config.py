@@ -2,8 +2,10 @@
 
 The paper trains ViHOPE in four stages with Adam: (i) autoencoder, lr 1e-3, 500 epochs; (ii) cGAN
 with E/D frozen, 5e-4, 1000; (iii) pose heads with completion frozen, 1e-3, 1000; (iv) end to end,
-5e-5, 2000; alpha = 30, beta = 5000. Presets: ``paper`` (those epochs), ``default`` (sized to train
-the shipped model within ~25 min on a 2-core CPU), ``tiny`` (smoke tests).
+5e-5, 2000; alpha = 30, beta = 5000. Presets: ``paper`` (those epochs, the paper's loss alone),
+``default`` (sized to train the shipped model within ~30 min on a 2-core CPU, with the auxiliary
+symmetric rotation loss at weight 30: on this budget the point-cloud loss alone leaves rotation at
+chance level), ``tiny`` (smoke tests).
 
 Baselines: ``vita``/``densefusion`` train in one "direct" stage (lr ``lr_pose``, epochs
 ``pose_epochs + e2e_epochs``); ``voxel_cnn`` in one "completion" stage (lr ``lr_ae``, epochs
@@ -36,6 +38,9 @@ class TrainConfig:
         ae_epochs, gan_epochs, pose_epochs, e2e_epochs: epochs of the four stages (0 skips one).
         lr_ae, lr_gan, lr_pose, lr_e2e: Adam learning rates of the stages.
         alpha: reconstruction (Jaccard) weight; beta: point-cloud loss weight (loss in metres).
+        rotation_weight: weight of the auxiliary symmetric rotation loss
+            (:func:`vihope.losses.symmetric_rotation_loss`) added to the pose loss; 0 = the paper's
+            loss alone (the ``paper`` preset). Not in the paper: see the model card for its effect.
         batch_size: samples per step.
         samples_per_epoch: samples drawn per epoch (with replacement across epochs), None = one
             pass over the train split.
@@ -58,6 +63,7 @@ class TrainConfig:
     lr_e2e: float = 5e-5
     alpha: float = 30.0
     beta: float = 5000.0
+    rotation_weight: float = 0.0
     batch_size: int = 32
     samples_per_epoch: int | None = None
     val_samples: int | None = 1024
@@ -75,6 +81,7 @@ class TrainConfig:
             _float_in(name, getattr(self, name), 1e-9, 1.0)
         _float_in("alpha", self.alpha, 0.0, 1e6)
         _float_in("beta", self.beta, 0.0, 1e7)
+        _float_in("rotation_weight", self.rotation_weight, 0.0, 1e7)
         _int_in("batch_size", self.batch_size, 2, 4096)
         if self.samples_per_epoch is not None:
             _int_in("samples_per_epoch", self.samples_per_epoch, 1, 10 ** 9)
@@ -107,9 +114,9 @@ PRESETS: dict[str, dict] = {
     "tiny": {"ae_epochs": 2, "gan_epochs": 2, "pose_epochs": 2, "e2e_epochs": 2, "batch_size": 16,
              "samples_per_epoch": 64, "val_samples": 32},
     "default": {"ae_epochs": 6, "gan_epochs": 6, "pose_epochs": 8, "e2e_epochs": 8, "batch_size": 32,
-                "samples_per_epoch": 6144, "val_samples": 1024},
+                "samples_per_epoch": 6144, "val_samples": 1024, "rotation_weight": 30.0},
     "paper": {"ae_epochs": 500, "gan_epochs": 1000, "pose_epochs": 1000, "e2e_epochs": 2000, "batch_size": 32,
-              "samples_per_epoch": None, "val_samples": None},
+              "samples_per_epoch": None, "val_samples": None, "rotation_weight": 0.0},
 }
 
 

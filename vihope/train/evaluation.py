@@ -24,7 +24,7 @@ __all__ = ["display_name", "evaluate_checkpoint", "build_report", "OCCLUSION_EDG
 OCCLUSION_EDGES = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 DEFAULT_TACTILE_SWEEP = (0, 10, 20, 40, 80)
 _POSE_METRICS = (("position_cm", "Position Error (cm)"), ("angular_deg", "Angular Error (deg)"),
-                 ("add_cm", "ADD (cm)"), ("add_s_cm", "ADD-S (cm)"))
+                 ("angular_sym_deg", "Angular-S (deg)"), ("add_cm", "ADD (cm)"), ("add_s_cm", "ADD-S (cm)"))
 _NAMES = {"vihope": "ViHOPE", "vita": "ViTa-style", "densefusion": "DenseFusion-style",
           "voxel_cnn": "Watkins-Valls-style", "no_shape_completion": "No-Shape-Completion",
           "no_vis_gan": "No-Vis-GAN", "no_vis_mlp": "No-Vis-MLP", "no_tactile": "No-Tactile",
@@ -59,7 +59,8 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
     model_points = ds.library.model_points.numpy()
     pred = predict_dataset(model, ds, batch_size, max_samples)
     samples = {k: pred[k] for k in ("object_id", "occlusion", "tactile_count", "n_tactile")}
-    samples.update(score_predictions(pred, model_points, config.voxel.extent))
+    symmetries = ds.library.symmetries
+    samples.update(score_predictions(pred, model_points, config.voxel.extent, symmetries))
     sweep: dict[int, dict[str, np.ndarray]] = {}
     if config.use_tactile and config.predicts_pose:
         for k in tactile_sweep:
@@ -70,7 +71,7 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
             except ValueError:
                 continue
             pk = predict_dataset(model, dk, batch_size, max_samples)
-            sweep[int(k)] = score_predictions(pk, model_points, config.voxel.extent)
+            sweep[int(k)] = score_predictions(pk, model_points, config.voxel.extent, symmetries)
     return {"name": display_name(config), "shape_name": display_name(config, "shape"), "config": config,
             "object_names": ds.object_names, "samples": samples, "tactile_sweep": sweep,
             "n_dropped": ds.n_dropped, "checkpoint": str(path)}
@@ -95,9 +96,13 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
     pose = [r for r in results if "position_cm" in r["samples"]]
     if pose:
         rows = [[r["name"], "✓", _check(r["config"].use_depth), _check(r["config"].use_tactile)]
-                + [format_mean_ci(r["samples"][k]) for k, _ in _POSE_METRICS] for r in pose]
+                + [format_mean_ci(r["samples"][k]) if k in r["samples"] else "-" for k, _ in _POSE_METRICS]
+                for r in pose]
         md += ["## Table II: 6D pose (mean ± 95% CI)\n",
-               markdown_table(["Method", "RGB", "point cloud", "tactile"] + [h for _, h in _POSE_METRICS], rows)]
+               markdown_table(["Method", "RGB", "point cloud", "tactile"] + [h for _, h in _POSE_METRICS], rows),
+               "Angular-S: the angular error after folding the estimate onto its symmetry-equivalent nearest the "
+               "truth (a can turned about its axis is not wrong; near-symmetric objects such as the mustard "
+               "bottle keep the plain error, since their appearance tells the poses apart).\n"]
         md += _per_object(pose)
         _plot_per_object(pose, out / "per_object.png")
         md.append("![per object](per_object.png)\n")
@@ -141,7 +146,8 @@ def _per_object_numbers(r: dict) -> dict:
 
 def _per_object(pose: Sequence[dict]) -> list[str]:
     names = pose[0]["object_names"]
-    header = ["Object"] + [f"{r['name']} pos cm / ang deg / ADD-S cm" for r in pose]
+    keys = ("position_cm", "angular_deg", "angular_sym_deg", "add_s_cm")
+    header = ["Object"] + [f"{r['name']} pos cm / ang deg / ang-S deg / ADD-S cm" for r in pose]
     rows = []
     for oid, name in enumerate(names):
         row = [name]
@@ -151,7 +157,7 @@ def _per_object(pose: Sequence[dict]) -> list[str]:
             if not sel.any():
                 row.append("-")
                 continue
-            row.append(" / ".join(f"{np.mean(s[k][sel]):.3f}" for k in ("position_cm", "angular_deg", "add_s_cm")))
+            row.append(" / ".join(f"{np.mean(s[k][sel]):.3f}" if k in s else "-" for k in keys))
         if any(c != "-" for c in row[1:]):
             rows.append(row)
     return ["## Per object (Fig. 4)\n", markdown_table(header, rows)]

@@ -3,7 +3,8 @@
 ViHOPE (paper Sec. III-B): ``ae`` (E_AE + D_AE, Jaccard on randomly rotated complete shapes),
 ``gan`` (G + F + FE_I with E/D frozen; LSGAN + alpha * Jaccard), ``pose`` (T^t + T^r with the
 completion frozen; beta * point-cloud loss), ``e2e`` (G + F + FE_I + heads, E/D still frozen;
-LSGAN + alpha * Jaccard + beta * point-cloud loss). No-Shape-Completion has no ``gan`` stage and no
+LSGAN + alpha * Jaccard + beta * point-cloud loss; every pose loss adds ``rotation_weight`` times the
+symmetric rotation loss when that weight is > 0). No-Shape-Completion has no ``gan`` stage and no
 adversarial terms. Baselines: ``direct`` (ViTa/DenseFusion, everything, beta * point-cloud loss) and
 ``completion`` (voxel CNN, everything, Jaccard).
 """
@@ -17,8 +18,10 @@ from torch import nn
 
 from vihope.data.library import ObjectLibrary
 from vihope.data.targets import random_rotation_voxels
-from vihope.losses import jaccard_loss, lsgan_discriminator_loss, lsgan_generator_loss, point_cloud_loss
+from vihope.losses import (jaccard_loss, lsgan_discriminator_loss, lsgan_generator_loss, point_cloud_loss,
+                           symmetric_rotation_loss)
 from vihope.models import ModelConfig
+from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import TrainConfig
 
 __all__ = ["Stage", "plan_stages", "configure_stage", "train_step"]
@@ -85,13 +88,21 @@ def configure_stage(model: nn.Module, stage: Stage) -> dict[str, torch.optim.Opt
 
 
 def _pose_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], library: ObjectLibrary,
-               tc: TrainConfig, generator: torch.Generator) -> torch.Tensor:
+               tc: TrainConfig, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(weighted total, point-cloud term in metres)``: ``beta * point + rotation_weight * rotation``."""
     oid = batch["object_id"].long()
     m = library.model_points.shape[1]
     sel = torch.randperm(m, generator=generator)[:min(tc.loss_points, m)]
     pts = library.model_points[oid][:, sel]
     pose = batch["pose"].float()
-    return point_cloud_loss(pts, pose[:, 3:], pose[:, :3], out["quaternion"], out["position"], library.use_add_s[oid])
+    point = point_cloud_loss(pts, pose[:, 3:], pose[:, :3], out["quaternion"], out["position"], library.use_add_s[oid])
+    total = tc.beta * point
+    if tc.rotation_weight > 0:
+        rot = symmetric_rotation_loss(quat_to_matrix_torch(out["quaternion"]), quat_to_matrix_torch(pose[:, 3:]),
+                                      library.symmetry_rotations[oid], library.symmetry_axis[oid],
+                                      library.has_symmetry_axis[oid])
+        total = total + tc.rotation_weight * rot
+    return total, point
 
 
 def _step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -117,17 +128,17 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         _step(opts["g"], loss)
         return {"loss": loss.item(), "jaccard": loss.item()}
     if stage == "direct":
-        lp = tc.beta * _pose_loss(model(batch), batch, library, tc, generator)
+        lp, point = _pose_loss(model(batch), batch, library, tc, generator)
         _step(opts["g"], lp)
-        return {"loss": lp.item(), "point": lp.item() / tc.beta}
+        return {"loss": lp.item(), "point": point.item()}
     if stage == "pose":
         with torch.no_grad():
             enc = model.encode_inputs(batch)
             latent = model.complete(enc["latent_partial"], enc["image_feature"])
         position, quaternion = model.pose(latent, enc)
-        lp = tc.beta * _pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+        lp, point = _pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
         _step(opts["g"], lp)
-        return {"loss": lp.item(), "point": lp.item() / tc.beta}
+        return {"loss": lp.item(), "point": point.item()}
     if stage not in ("gan", "e2e"):
         raise ValueError(f"unknown stage {stage!r}")
     target = batch["complete_voxels"].float()
@@ -147,9 +158,9 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         logs.update(d_loss=d_loss.item(), g_adv=g_adv.item(), jaccard=recon.item())
     if stage == "e2e":
         position, quaternion = model.pose(latent, enc)
-        lp = _pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
-        total = total + tc.beta * lp
-        logs["point"] = lp.item()
+        lp, point = _pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+        total = total + lp
+        logs["point"] = point.item()
     _step(opts["g"], total)
     logs["loss"] = total.item()
     return logs

@@ -5,6 +5,7 @@ Output folder:
 - ``checkpoint.pt``: everything needed to resume (model, optimisers, stage/epoch, generator state,
   history), rewritten atomically after every epoch;
 - ``model.pt``: the inference checkpoint (model + configs + metadata), same schedule;
+- ``stage_<name>.pt``: the inference checkpoint at the end of each stage (warm starts of ablations);
 - ``metrics.csv`` / ``metrics.json``: one row per epoch (train losses, validation metrics, time).
 
 Resuming (``resume=True``) continues after the last complete epoch; since every random draw comes
@@ -21,7 +22,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import torch
 from tqdm.auto import tqdm
@@ -34,6 +35,7 @@ from vihope.train.augment import augment_images
 from vihope.train.config import TrainConfig
 from vihope.train.stages import Stage, configure_stage, plan_stages, train_step
 from vihope.train.validate import validate
+from vihope.train.warm_start import load_initial_weights
 
 __all__ = ["Trainer", "CSV_COLUMNS"]
 
@@ -54,11 +56,14 @@ class Trainer:
         command: the command line, stored in the checkpoint metadata.
         progress: show tqdm progress bars.
         threads: ``torch.set_num_threads`` for training (None leaves it).
+        init_from: checkpoint to initialise matching weights from (:mod:`vihope.train.warm_start`).
+        init_modules: the top-level modules taken from ``init_from`` (None = all that match).
     """
 
     def __init__(self, model_config: ModelConfig, train_config: TrainConfig, data_root: str | os.PathLike,
                  out_dir: str | os.PathLike, objects: Iterable[str | int] | None = None, command: str | None = None,
-                 progress: bool = True, threads: int | None = None) -> None:
+                 progress: bool = True, threads: int | None = None, init_from: str | os.PathLike | None = None,
+                 init_modules: Sequence[str] | None = None) -> None:
         self.model_config, self.train_config = model_config, train_config
         self.data_root, self.out_dir = Path(data_root), Path(out_dir)
         self.objects = None if objects is None else list(objects)
@@ -81,6 +86,12 @@ class Trainer:
             raise ValueError(f"the train split of {self.data_root} has {len(self.train_set)} usable samples; need >= 2")
         self.generator = torch.Generator().manual_seed(tc.seed)
         self.model = build_model(mc, seed=tc.seed)
+        self.init_from = None if init_from is None else str(Path(init_from).resolve())
+        self.init_modules = None if init_modules is None else list(init_modules)
+        if init_from is not None:
+            if not Path(init_from).exists():
+                raise FileNotFoundError(f"--init-from checkpoint {init_from} does not exist")
+            self.warm_start = load_initial_weights(self.model, init_from, init_modules)
         if hasattr(self.model, "image_encoder"):
             self.model.image_encoder.dropout.generator = self.generator
         self.history: list[dict] = []
@@ -88,12 +99,14 @@ class Trainer:
     # ------------------------------------------------------------ checkpoint
     def _identity(self) -> dict:
         return {"model_config": self.model_config.to_dict(), "train_config": self.train_config.to_dict(),
-                "data_root": str(self.data_root.resolve()), "objects": self.objects}
+                "data_root": str(self.data_root.resolve()), "objects": self.objects,
+                "init_from": self.init_from, "init_modules": self.init_modules}
 
     def _metadata(self) -> dict:
         manifest = self.train_set.manifest
         gen = manifest.get("generator_config", {})
         return {"command": self.command, "data_root": str(self.data_root.resolve()),
+                "init_from": self.init_from, "init_modules": self.init_modules,
                 "data_seed": gen.get("seed", gen.get("base_seed")), "generator_config": gen,
                 "object_names": self.train_set.object_names, "symmetries": manifest["symmetries"],
                 "train_objects": [self.train_set.object_names[i] for i in self.train_set.object_ids],
@@ -108,6 +121,10 @@ class Trainer:
         base = model_payload(self.model, self.model_config, self.train_set.preprocess_config, meta)
         save_checkpoint(self.out_dir / "checkpoint.pt", {**base, "train_state": state})
         save_checkpoint(self.out_dir / "model.pt", base)
+
+    def _save_stage_snapshot(self, name: str) -> None:
+        base = model_payload(self.model, self.model_config, self.train_set.preprocess_config, self._metadata())
+        save_checkpoint(self.out_dir / f"stage_{name}.pt", base)
 
     def _resume(self) -> tuple[int, int, dict | None]:
         path = self.out_dir / "checkpoint.pt"
@@ -197,6 +214,8 @@ class Trainer:
                        "seconds": round(time.perf_counter() - t0, 3), **logs}
                 self.history.append(row)
                 self._save(si, epoch + 1, opts)
+                if epoch + 1 == stage.epochs:
+                    self._save_stage_snapshot(stage.name)
                 self._write_logs()
                 if self.progress:
                     shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}

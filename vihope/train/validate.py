@@ -6,12 +6,16 @@ the paper's metrics with :mod:`vihope.metrics`.
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 import torch
 from torch import nn
 
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.metrics import add, add_s, angular_error_deg, position_error, voxel_chamfer, voxel_iou
+from vihope.metrics import (add, add_s, angular_error_deg, angular_error_sym_deg, position_error, voxel_chamfer,
+                            voxel_iou)
+from vihope.symmetry import Symmetry
 
 __all__ = ["predict_dataset", "score_predictions", "validate"]
 
@@ -55,12 +59,16 @@ def predict_dataset(model: nn.Module, dataset: VisuoTactileDataset, batch_size: 
     return {k: np.concatenate(v) for k, v in cols.items()}
 
 
-def score_predictions(pred: dict[str, np.ndarray], model_points: np.ndarray, extent: float) -> dict[str, np.ndarray]:
-    """Per-sample metrics: ``position_cm``, ``angular_deg``, ``add_cm``, ``add_s_cm``, ``iou``, ``cd``.
+def score_predictions(pred: dict[str, np.ndarray], model_points: np.ndarray, extent: float,
+                      symmetries: Sequence[Symmetry] | None = None) -> dict[str, np.ndarray]:
+    """Per-sample metrics: ``position_cm``, ``angular_deg``, ``angular_sym_deg`` (with ``symmetries``),
+    ``add_cm``, ``add_s_cm``, ``iou``, ``cd``.
 
     Args:
         model_points: ``(O, M, 3)`` per-object model points (m), indexed by ``object_id``.
         extent: the voxel grid's half-width (for the Chamfer distance).
+        symmetries: per-object symmetry metadata, indexed by ``object_id``, for the symmetric
+            angular error (:func:`vihope.metrics.angular_error_sym_deg`); None skips it.
     """
     out: dict[str, np.ndarray] = {}
     if "pose_est" in pred:
@@ -69,8 +77,12 @@ def score_predictions(pred: dict[str, np.ndarray], model_points: np.ndarray, ext
         out["angular_deg"] = angular_error_deg(t[:, 3:], e[:, 3:])
         out["add_cm"] = np.zeros(len(t))
         out["add_s_cm"] = np.zeros(len(t))
+        if symmetries is not None:
+            out["angular_sym_deg"] = np.zeros(len(t))
         for o in np.unique(oid):
             sel = oid == o
+            if symmetries is not None:
+                out["angular_sym_deg"][sel] = angular_error_sym_deg(t[sel, 3:], e[sel, 3:], symmetries[o])
             out["add_cm"][sel] = 100.0 * add(model_points[o], t[sel], e[sel])
             out["add_s_cm"][sel] = 100.0 * add_s(model_points[o], t[sel], e[sel])
     if "voxels" in pred and "voxels_true" in pred:
@@ -83,7 +95,8 @@ def validate(model: nn.Module, dataset: VisuoTactileDataset, batch_size: int = 6
              max_samples: int | None = None) -> dict[str, float]:
     """Mean validation metrics (``val_`` prefixed) of ``model`` on ``dataset``."""
     pred = predict_dataset(model, dataset, batch_size, max_samples)
-    scores = score_predictions(pred, dataset.library.model_points.numpy(), model.config.voxel.extent)
+    scores = score_predictions(pred, dataset.library.model_points.numpy(), model.config.voxel.extent,
+                               dataset.library.symmetries)
     result = {}
     for k, v in scores.items():
         finite = v[np.isfinite(v)]

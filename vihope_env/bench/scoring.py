@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from vihope.filter import PoseFilter, PoseFilterConfig, fold_to_reference
+from vihope.filter import PoseFilter, PoseFilterConfig
 from vihope.frame import PoseEstimate, VisuoTactileFrame
-from vihope.metrics import add, add_s, angular_error_deg, position_error
+from vihope.metrics import add, add_s, angular_error_deg, angular_error_sym_deg, position_error
 from vihope.symmetry import Symmetry
 
 __all__ = ["FrameErrors", "run_on_trajectory", "frame_errors", "subsample_tactile", "make_method"]
@@ -79,11 +79,7 @@ def frame_errors(estimates: list[PoseEstimate], true_poses: np.ndarray, model_po
     valid = np.array([e.valid for e in estimates], bool)
     pos = position_error(true_poses[:, :3], est[:, :3])
     ang = angular_error_deg(true_poses[:, 3:], est[:, 3:])
-    if symmetry is not None and symmetry.is_symmetric and not symmetry.near_symmetric:
-        folded = np.stack([fold_to_reference(q, qt, symmetry) for q, qt in zip(est[:, 3:], true_poses[:, 3:])])
-        ang_sym = angular_error_deg(true_poses[:, 3:], folded)
-    else:
-        ang_sym = ang.copy()
+    ang_sym = angular_error_sym_deg(true_poses[:, 3:], est[:, 3:], symmetry)
     a = add(model_points, true_poses, est)
     s = add_s(model_points, true_poses, est)
     nan = ~valid
