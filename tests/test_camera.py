@@ -68,3 +68,40 @@ def test_camera_config_validation():
         CameraConfig(width=0)
     with pytest.raises(ValueError, match="mask_noise"):
         CameraConfig(mask_noise=2.0)
+
+
+def _reference_object_pixels(idcolor: np.ndarray, scn: mujoco.MjvScene, is_object: np.ndarray) -> np.ndarray:
+    """The straightforward decode: segid = r + 256 g + 65536 b - 1, looked up per scene geom."""
+    img = idcolor.astype(np.int64)
+    segid = img[..., 0] + img[..., 1] * 256 + img[..., 2] * 65536 - 1
+    lut = np.zeros(scn.ngeom + 1, dtype=bool)
+    for i in range(scn.ngeom):
+        g = scn.geoms[i]
+        if g.objtype == int(mujoco.mjtObj.mjOBJ_GEOM) and 0 <= g.segid < scn.ngeom:
+            lut[g.segid] = is_object[g.objid]
+    return lut[np.clip(segid, -1, scn.ngeom - 1)]
+
+
+@pytest.mark.parametrize("objects", [("ball",), ("ball", "wall"), ("ball", "ball2")])
+def test_object_pixels_decode_id_colours(objects):
+    """The packed 24-bit decode matches the per-channel one, for real passes and arbitrary codes
+    (background, every geom, codes past the last geom), with contiguous and scattered object ids."""
+    xml = XML.format(x=0.05, y=0.0, z=0.1).replace(
+        "</worldbody>", '<geom name="ball2" type="sphere" size="0.01" pos="-0.05 0 0.1"/></worldbody>')
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in objects])
+    r = CameraRenderer(m, 0, ids, np.array([], dtype=int), CameraConfig(width=160, height=120))
+    try:
+        out = r.render(d, rgb=False, depth=False, mask=True, occlusion=True)
+        assert out["mask"].any() and out["occlusion"] == 0.0
+        rng = np.random.default_rng(0)
+        codes = rng.integers(0, r._scene.ngeom + 3, size=(120, 160))
+        codes[0, 0] = 70000                                   # uses the g and b channels
+        r._rgb[:] = np.stack([codes & 255, (codes >> 8) & 255, (codes >> 16) & 255], axis=-1).astype(np.uint8)
+        expected = _reference_object_pixels(r._rgb[::-1], r._scene, r._is_object)
+        np.testing.assert_array_equal(r._object_pixels(), expected)
+        assert expected.any()
+    finally:
+        r.close()

@@ -155,20 +155,23 @@ class CameraRenderer:
         self._is_object = np.zeros(model.ngeom + 1, dtype=bool)
         self._is_object[np.asarray(object_geom_ids, dtype=np.int64)] = True
         h, w = config.height, config.width
-        self._rgb = np.empty((h, w, 3), np.uint8)
+        self._rgb_bytes = np.zeros(h * w * 3 + 1, np.uint8)   # one spare byte for _object_pixels' reads
+        self._rgb = self._rgb_bytes[:-1].reshape(h, w, 3)
         self._depth = np.empty((h, w), np.float32)
 
     def _pass(self, data: mujoco.MjData, option: mujoco.MjvOption, segment: bool) -> tuple[np.ndarray, np.ndarray]:
-        """One GL pass; returns (rgb or id-colour image (H,W,3) uint8, metric depth (H,W) float32), top row first."""
+        """One GL pass; returns views (top row first) of the read-back buffers, valid until the next
+        pass: rgb or id-colour image (H,W,3) uint8 and raw depth (H,W) float32."""
         scn = self._scene
         mujoco.mjv_updateScene(self._model, data, option, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, scn)
         scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segment
         scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = segment
         mujoco.mjr_render(self._rect, scn, self._ctx)
         mujoco.mjr_readPixels(self._rgb, self._depth, self._rect, self._ctx)
-        return np.flipud(self._rgb).copy(), self._metric_depth(np.flipud(self._depth))
+        return self._rgb[::-1], self._depth[::-1]
 
     def _metric_depth(self, raw: np.ndarray) -> np.ndarray:
+        """Metric depth float32 m (0 = no return) of raw depth-buffer values float32 (any shape)."""
         extent = self._model.stat.extent
         near = np.float32(self._model.vis.map.znear * extent)
         far = np.float32(self._model.vis.map.zfar * extent)
@@ -178,23 +181,35 @@ class CameraRenderer:
             d = -(np.float32(2) * far * near) / (far - near)
             c = np.float32(-0.5) * c - np.float32(0.5)
             d = np.float32(-0.5) * d
-            metric = d / (z + c)
+            z += c
+            np.divide(d, z, out=z)              # d / (z + c), in place
         else:
-            metric = near / (1.0 - z * (1.0 - near / far))
-        out = metric.astype(np.float32)
-        out[(out >= self.config.depth_far) | ~np.isfinite(out)] = 0.0
+            z *= 1.0 - near / far
+            np.subtract(1.0, z, out=z)
+            np.divide(near, z, out=z)           # near / (1 - z (1 - near / far)), in place
+        out = z.astype(np.float32)
+        bad = ~np.isfinite(out)
+        bad |= out >= self.config.depth_far
+        out[bad] = 0.0
         return out
 
-    def _object_pixels(self, idcolor: np.ndarray) -> np.ndarray:
-        img = idcolor.astype(np.int64)
-        segid = img[..., 0] + img[..., 1] * 256 + img[..., 2] * 65536 - 1  # -1 = background
+    def _object_pixels(self) -> np.ndarray:
+        """(H,W) bool, top row first: pixels of the last pass's id-colour image that show an object geom."""
+        # segid + 1 = r + 256 g + 65536 b (0 = background): each pixel's 3 bytes read as one
+        # little-endian uint32 (the 4th byte, the next pixel's r, masked off)
+        codes = np.ndarray((self._rgb.size // 3,), dtype="<u4", buffer=self._rgb_bytes, strides=(3,))
+        segid = (codes & 0xFFFFFF).astype(np.int32).reshape(self._rgb.shape[:2])[::-1]
         scn = self._scene
-        lut = np.zeros(scn.ngeom + 1, dtype=bool)  # last entry: background
+        lut = np.zeros(scn.ngeom + 1, dtype=bool)  # entry 0: background; entry k: segid k - 1
         for i in range(scn.ngeom):
             g = scn.geoms[i]
             if g.objtype == int(mujoco.mjtObj.mjOBJ_GEOM) and 0 <= g.segid < scn.ngeom:
-                lut[g.segid] = self._is_object[g.objid]
-        return lut[np.clip(segid, -1, scn.ngeom - 1)]
+                lut[g.segid + 1] = self._is_object[g.objid]
+        hits = np.flatnonzero(lut)
+        if hits.size and hits[-1] < scn.ngeom and hits[-1] - hits[0] + 1 == hits.size:
+            return (segid >= hits[0]) & (segid <= hits[-1])    # one contiguous run of object segids
+        np.minimum(segid, scn.ngeom, out=segid)
+        return np.take(lut, segid)
 
     def render(self, data: mujoco.MjData, rgb: bool = True, depth: bool = True, mask: bool = True,
                occlusion: bool = True) -> dict[str, np.ndarray | float]:
@@ -207,21 +222,24 @@ class CameraRenderer:
         """
         self._gl.make_current()
         out: dict[str, np.ndarray | float] = {}
-        color, depth_all = self._pass(data, self._opt_all, segment=False)
+        color, raw_all = self._pass(data, self._opt_all, segment=False)
         if rgb:
-            out["rgb"] = color
+            out["rgb"] = color.copy()
+        depth_all = self._metric_depth(raw_all)
         if depth:
             out["depth"] = depth_all
         if mask or occlusion:
-            ids, depth_obj = self._pass(data, self._opt_no_hand, segment=True)
-            full = self._object_pixels(ids)
-            # Visible where nothing (the hand) is in front of the object's own surface.
-            visible = full & (depth_all >= depth_obj - 1e-4) & (depth_all > 0)
+            _, raw_obj = self._pass(data, self._opt_no_hand, segment=True)
+            full = self._object_pixels()
+            # Visible where nothing (the hand) is in front of the object's own surface (the object's
+            # depth is only needed on its silhouette).
+            visible = full.copy()
+            visible[full] = (depth_all[full] >= self._metric_depth(raw_obj[full]) - 1e-4) & (depth_all[full] > 0)
             if mask:
                 out["mask"] = visible.astype(np.uint8)
             if occlusion:
-                n_full = int(full.sum())
-                out["occlusion"] = float("nan") if n_full == 0 else 1.0 - float(visible.sum()) / n_full
+                n_full = int(np.count_nonzero(full))
+                out["occlusion"] = float("nan") if n_full == 0 else 1.0 - np.count_nonzero(visible) / n_full
         return out
 
     def close(self) -> None:

@@ -9,6 +9,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -46,15 +47,17 @@ class _World:
     sim: InHandSim
     renderer: CameraRenderer | None
     samples: Any
+    ctrl_lo: np.ndarray   # (16,) finger target limits (rad), cached from ``sim.finger_ctrl_range``
+    ctrl_hi: np.ndarray
 
 
-_BAD_STATE_WARNINGS = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                                              mujoco.mjtWarning.mjWARN_BADQACC))
+_BAD_STATE_WARNINGS = np.array([int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                 mujoco.mjtWarning.mjWARN_BADQACC)])
 
 
 def _bad_state_warnings(data: mujoco.MjData) -> int:
     """How many NaN/inf/huge-state warnings MuJoCo has counted in ``data``."""
-    return int(sum(data.warning[w].number for w in _BAD_STATE_WARNINGS))
+    return int(data.warning.number[_BAD_STATE_WARNINGS].sum())
 
 
 def _pose_in_camera(t_cam_world: np.ndarray, pose_world: np.ndarray) -> np.ndarray:
@@ -67,7 +70,8 @@ def _pose_in_camera(t_cam_world: np.ndarray, pose_world: np.ndarray) -> np.ndarr
     mujoco.mju_mat2Quat(q, r_cam.reshape(9))
     if q[0] < 0:
         q = -q
-    return np.concatenate([t_cam_world[:3, :3] @ pose_world[:3] + t_cam_world[:3, 3], q / np.linalg.norm(q)])
+    norm = math.sqrt(q.dot(q))   # what np.linalg.norm does for a vector, without its overhead
+    return np.concatenate([t_cam_world[:3, :3] @ pose_world[:3] + t_cam_world[:3, 3], q / norm])
 
 
 class InHandEnv(gym.Env):
@@ -190,7 +194,8 @@ class InHandEnv(gym.Env):
             or self.render_mode is not None
         renderer = CameraRenderer(sim.model, sim.camera_id, sim.object_geom_ids, sim.hand_geom_ids,
                                   self.camera_config, shadows=self.scene_config.shadows) if need_render else None
-        world = _World(spec, sim, renderer, object_samples(spec))
+        limits = sim.finger_ctrl_range
+        world = _World(spec, sim, renderer, object_samples(spec), limits[:, 0].copy(), limits[:, 1].copy())
         self._worlds[key] = world
         return world
 
@@ -220,17 +225,18 @@ class InHandEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError("action contains NaN or inf; expected finite values in [-1, 1]")
-        a = np.clip(a, -1.0, 1.0)
-        sim = self._world.sim
+        a = np.minimum(np.maximum(a, -1.0), 1.0)   # = np.clip for finite values, without its overhead
+        world = self._world
+        sim = world.sim
         fingers, wrist = self._scripted_targets(self._step_index)
         cfg = self.env_config
-        fingers = np.clip(fingers + cfg.finger_action_scale * a[:N_FINGER_JOINTS],
-                          sim.finger_ctrl_range[:, 0], sim.finger_ctrl_range[:, 1])
+        fingers = np.minimum(np.maximum(fingers + cfg.finger_action_scale * a[:N_FINGER_JOINTS], world.ctrl_lo),
+                             world.ctrl_hi)
         wrist = np.array(wrist, dtype=np.float64)
         wrist[:3] += cfg.wrist_translation_scale * a[N_FINGER_JOINTS:N_FINGER_JOINTS + 3]
-        if np.any(a[-3:]):
+        if a[-3:].any():
             wrist[3:] = quat_normalize(quat_multiply(quat_from_rotvec(cfg.wrist_rotation_scale * a[-3:]),
                                                      wrist[3:]))
         sim.set_targets(fingers, wrist)

@@ -17,7 +17,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from vihope.geometry import matrix_to_quat, pose_to_matrix, quat_canonical
+from vihope.geometry import matrix_to_quat, pose_to_matrix
+from vihope_env.fastgeom import canonical_quat
 from vihope_env.hand import constants as HC
 from vihope_env.hand import contacts
 from vihope_env.hand.grasp import GraspPlanner
@@ -230,13 +231,13 @@ class InHandSim:
     def object_pose_world(self) -> np.ndarray:
         """(7,) world pose of the object frame (its centre of mass), canonical quaternion."""
         q = self.data.qpos[self._object_qpos:self._object_qpos + 7].copy()
-        q[3:] = quat_canonical(q[3:])
+        q[3:] = canonical_quat(q[3:])
         return q
 
     def wrist_pose_world(self) -> np.ndarray:
         """(7,) actual world pose of the palm frame (it lags the wrist target slightly)."""
         b = self.palm_body_id
-        return np.concatenate([self.data.xpos[b], quat_canonical(self.data.xquat[b])])
+        return np.concatenate([self.data.xpos[b], canonical_quat(self.data.xquat[b])])
 
     def pad_poses_world(self) -> np.ndarray:
         """(12, 4, 4) world poses of the pad sites (sensing-face centre, +z outward normal)."""

@@ -19,31 +19,32 @@ too small beyond an edge, where the foot of the perpendicular leaves the sampled
 tangential offset ``t = |q - p - d_n n|`` beyond a tolerance ``h`` is added back:
 ``|d| = sqrt(d_n^2 + max(t - h, 0)^2)``, sign from ``d_n``. The contact point is the foot
 ``q - d_n n``, kept within the sample spacing of ``p``. The nearest sample is looked up in a
-lazily filled 1 mm grid (``_NearestSampleField``) instead of a k-d tree query per taxel, which
-keeps 12 pads x 32 x 32 taxels within a few ms; ``h`` is the sample spacing plus the cell
-half-diagonal (about 2.5 mm with 20,000 samples on the mustard bottle), so taxels up to ``h``
-beyond a convex edge read as if the face went on.
+1 mm grid (:class:`vihope_env.tactile_field.NearestSampleField`, filled lazily or ahead of time by
+:meth:`TactileSensor.prepare`) instead of a k-d tree query per taxel, and taxels in cells that
+read 0 (far outside, or beyond ``s`` in front of the tangent plane) are skipped; ``h`` is the
+sample spacing plus the cell half-diagonal (about 2.5 mm with 20,000 samples on the mustard
+bottle), so taxels up to ``h`` beyond a convex edge read as if the face went on.
 """
 
 from __future__ import annotations
 
 import math
 import time
-import weakref
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vihope.geometry import pose_to_matrix
+from vihope_env.fastgeom import pose_matrix
+from vihope_env.tactile_field import _FIELDS, NearestSampleField, field_for, sample_spacing  # noqa: F401
 
 if TYPE_CHECKING:
     from vihope_env.objects.samples import ObjectSamples
 
-__all__ = ["TactileConfig", "TactileReading", "TactileSensor", "taxel_grid"]
+__all__ = ["TactileConfig", "TactileReading", "TactileSensor", "taxel_grid", "NearestSampleField", "field_for",
+           "sample_spacing"]
 
 MAX_RESOLUTION = 32
-_SPACING: "weakref.WeakKeyDictionary[object, float]" = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,11 @@ class TactileSensor:
         self.pad_radius = np.linalg.norm(half, axis=1)                      # (P,)
         self.n_taxels = config.resolution ** 2
 
+    def prepare(self, samples: "ObjectSamples", outside: float = 0.003, inside: float = 0.002) -> int:
+        """Fill the lookup grid of ``samples`` ahead of time for a shell ``outside`` / ``inside`` (m)
+        around the surface (readings do not change; returns the number of cells filled)."""
+        return field_for(samples, margin=self.config.sensing_distance).prefill(outside, inside)
+
     def measure(self, pad_poses_world: np.ndarray, object_pose_world: np.ndarray,
                 samples: "ObjectSamples", object_radius: float) -> TactileReading:
         """Pressures and contact points of all pads.
@@ -141,45 +147,52 @@ class TactileSensor:
             ValueError: wrong shapes or non-finite poses.
         """
         pads = np.asarray(pad_poses_world, dtype=np.float64)
-        if pads.shape != (self.n_pads, 4, 4) or not np.all(np.isfinite(pads)):
+        if pads.shape != (self.n_pads, 4, 4) or not np.isfinite(pads).all():
             raise ValueError(f"pad_poses_world must be finite with shape ({self.n_pads}, 4, 4), got {pads.shape}")
         pose = np.asarray(object_pose_world, dtype=np.float64)
-        if pose.shape != (7,) or not np.all(np.isfinite(pose)):
+        if pose.shape != (7,) or not np.isfinite(pose).all():
             raise ValueError(f"object_pose_world must be a finite (7,) pose (position m + wxyz quaternion), "
                              f"got shape {pose.shape}")
-        obj = pose_to_matrix(pose)
+        obj = pose_matrix(pose)
         r, n, s = self.config.resolution, self.n_taxels, self.config.sensing_distance
         pressure = np.zeros((self.n_pads, n), dtype=np.float32)
         points = np.zeros((self.n_pads * n, 3), dtype=np.float32)
         contact = np.zeros(self.n_pads * n, dtype=bool)
         reach = float(object_radius) + self.pad_radius + s
-        active = np.nonzero(np.linalg.norm(pads[:, :3, 3] - obj[:3, 3], axis=1) <= reach)[0]
+        gap = pads[:, :3, 3] - obj[:3, 3]
+        active = np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= reach)   # = np.linalg.norm(axis=1)
         if active.size:
             rot_wo, t_wo = obj[:3, :3], obj[:3, 3]
             rot = rot_wo.T @ pads[active, :3, :3]                                   # R_wo^T R_pad
             off = (pads[active, :3, 3] - t_wo) @ rot_wo                             # R_wo^T (t_pad - t_wo)
             q = (self.taxels_local[active] @ rot.transpose(0, 2, 1) + off[:, None]).reshape(-1, 3)
-            field = _field_for(samples, margin=s)
-            p_act, d_n, t2, plane = self._pressure(q, field)
-            p_act = p_act.astype(np.float32)
-            pressure[active] = p_act.reshape(len(active), n)
-            hit = p_act > self.config.threshold   # on the stored float32 values, so mask and pressure agree
-            if np.any(hit):
-                foot = field.project(q[hit], d_n[hit], t2[hit], plane[hit])
-                rows = (active[:, None] * n + np.arange(n)[None]).reshape(-1)[hit]
-                points[rows] = foot @ rot_wo.T + t_wo
-                contact[rows] = True
+            field = field_for(samples, margin=s)
+            ids = field.nearest(q)
+            rows = np.flatnonzero(ids >= 0)   # the others read exactly 0 (see tactile_field)
+            if rows.size:
+                if rows.size < ids.size:
+                    q, ids = q[rows], ids[rows]
+                p_sel, d_n, t2, plane = self._pressure(q, ids, field)
+                p_sel = p_sel.astype(np.float32)
+                if active.size < self.n_pads:
+                    rows = (active[:, None] * n + np.arange(n)[None]).reshape(-1)[rows]
+                pressure.reshape(-1)[rows] = p_sel
+                hit = p_sel > self.config.threshold   # on the stored float32 values: mask and pressure agree
+                if hit.any():
+                    foot = field.project(q[hit], d_n[hit], t2[hit], plane[hit])
+                    rows = rows[hit]
+                    points[rows] = foot @ rot_wo.T + t_wo
+                    contact[rows] = True
         return TactileReading(pressure=pressure.reshape(self.n_pads, r, r), points_world=points,
                               contact_mask=contact)
 
-    def _pressure(self, q: np.ndarray, field: "_NearestSampleField"
+    def _pressure(self, q: np.ndarray, ids: np.ndarray, field: NearestSampleField
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Pressures ``(N,)`` of object-frame taxels ``(N, 3)``, with what projecting them needs:
-        tangent-plane distances ``(N,)``, squared tangential offsets ``(N,)`` and planes ``(N, 6)``
-        (nearest sample point, outward normal)."""
+        """Pressures ``(N,)`` of object-frame taxels ``(N, 3)`` whose cells hold samples ``ids`` (N,)
+        (>= 0), with what projecting them needs: tangent-plane distances ``(N,)``, squared
+        tangential offsets ``(N,)`` and planes ``(N, 6)`` (nearest sample point, outward normal)."""
         s = self.config.sensing_distance
-        ids = field.nearest(q)
-        plane = np.take(field.planes, np.maximum(ids, 0), axis=0)
+        plane = np.take(field.planes, ids, axis=0)
         diff = q - plane[:, :3]
         d_n = np.einsum("ij,ij->i", diff, plane[:, 3:])
         t2 = np.einsum("ij,ij->i", diff, diff) - d_n * d_n
@@ -189,93 +202,7 @@ class TactileSensor:
             excess = np.sqrt(t2[off_patch]) - field.tolerance
             d[off_patch] = np.copysign(np.sqrt(d_n[off_patch] ** 2 + excess * excess), d_n[off_patch])
         pressure = np.clip((s - d) * (0.5 / s), 0.0, 1.0)
-        pressure[ids < 0] = 0.0
         return pressure, d_n, t2, plane
-
-
-class _NearestSampleField:
-    """Lazily filled grid of "nearest surface sample to the cell centre" over the object's bounding box.
-
-    A k-d tree query costs about 1.6 us per point on the target machine, too slow for 12 x 32 x 32
-    taxels per control step; a grid lookup is a few arithmetic operations. Cells are filled on
-    first use (a k-d tree query of their centres) and kept, so the cost is paid once per region of
-    the object a pad visits. A cell's value depends only on its centre, so results do not depend on
-    the order of queries. The outermost layer of cells (farther than ``margin`` plus one cell from
-    the bounding box) holds -1, "no sample": points outside the grid are clamped onto it, pressure 0.
-
-    The nearest sample to the cell centre may differ from the one nearest the taxel; on a face that
-    changes nothing (the distance is taken to the sample's tangent plane), elsewhere it is covered
-    by ``tolerance`` = sample spacing + cell half-diagonal.
-    """
-
-    def __init__(self, samples: "ObjectSamples", margin: float, cell: float = 0.001,
-                 max_cells: int = 4_000_000) -> None:
-        pts = samples.surface_points
-        pad = margin + 2.0 * cell
-        lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
-        cell = max(cell, float(np.cbrt(np.prod(hi - lo) / max_cells)))
-        self.cell = cell
-        self.lo = lo
-        self.shape = np.ceil((hi - lo) / cell).astype(np.int64) + 1
-        self.strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
-        index = np.full(tuple(self.shape), -2, dtype=np.int32)   # -2: not computed yet
-        index[[0, -1], :, :] = -1
-        index[:, [0, -1], :] = -1
-        index[:, :, [0, -1]] = -1
-        self.index = index.reshape(-1)
-        self.kdtree = samples.kdtree
-        self.planes = np.concatenate([samples.surface_points, samples.surface_normals], axis=1)
-        self.spacing = _sample_spacing(samples)
-        self.tolerance = self.spacing + 0.5 * np.sqrt(3.0) * cell
-
-    def nearest(self, q: np.ndarray) -> np.ndarray:
-        """Index ``(N,)`` of the sample nearest each point's cell centre; -1 outside the grid."""
-        ijk = np.clip(((q - self.lo) * (1.0 / self.cell)).astype(np.int64), 0, self.shape - 1)
-        flat = ijk[:, 0] * self.strides[0] + ijk[:, 1] * self.strides[1] + ijk[:, 2]
-        vals = np.take(self.index, flat)
-        missing = vals == -2
-        if np.any(missing):
-            todo = np.unique(flat[missing])
-            cells = np.stack(np.unravel_index(todo, tuple(self.shape)), axis=1)
-            _, nn = self.kdtree.query(self.lo + (cells + 0.5) * self.cell, k=1)
-            self.index[todo] = nn
-            vals = np.take(self.index, flat)
-        return vals
-
-    def project(self, q: np.ndarray, d_n: np.ndarray, t2: np.ndarray, plane: np.ndarray) -> np.ndarray:
-        """Surface points ``(N, 3)``: ``q`` dropped onto its nearest sample's tangent plane, kept
-        within the sample spacing of that sample (``d_n``, ``t2``, ``plane`` from the pressure step)."""
-        foot = q - d_n[:, None] * plane[:, 3:]
-        far = np.nonzero(t2 > self.spacing ** 2)[0]
-        if far.size:
-            p = plane[far, :3]
-            foot[far] = p + (foot[far] - p) * (self.spacing / np.sqrt(t2[far]))[:, None]
-        return foot
-
-
-_FIELDS: "weakref.WeakKeyDictionary[object, dict[float, _NearestSampleField]]" = weakref.WeakKeyDictionary()
-
-
-def _field_for(samples: "ObjectSamples", margin: float) -> _NearestSampleField:
-    """The (cached) nearest-sample field of ``samples`` covering ``margin`` around the bounding box."""
-    per = _FIELDS.setdefault(samples, {})
-    if margin not in per:
-        per[margin] = _NearestSampleField(samples, margin)
-    return per[margin]
-
-
-def _sample_spacing(samples: "ObjectSamples") -> float:
-    """Typical distance ``h`` (m) from a surface point to its nearest sample: ~1.2 / sqrt(sample density).
-
-    Estimated from the median nearest-neighbour distance ``m`` of the samples (for area-uniform
-    samples ``m ~ 0.47 / sqrt(density)``), cached per samples object.
-    """
-    if samples not in _SPACING:
-        pts = samples.surface_points
-        sub = pts[:: max(1, len(pts) // 500)]
-        dist, _ = samples.kdtree.query(sub, k=2)
-        _SPACING[samples] = float(2.55 * np.median(dist[:, 1]))
-    return _SPACING[samples]
 
 
 def _benchmark(resolutions: tuple[int, ...] = (4, 8, 32), n_pads: int = 12,
