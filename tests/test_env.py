@@ -156,9 +156,10 @@ def test_physics_blow_up_ends_episode_with_warning():
     e = gym.make("ViHOPE-InHand-v0", modalities=("tactile", "proprio"))
     e.reset(seed=0)
     e.unwrapped.sim.data.qvel[:] = np.nan
-    with pytest.warns(RuntimeWarning, match="unstable"):
+    with pytest.warns(RuntimeWarning, match="unstable") as record:
         _, _, terminated, _, info = e.step(np.zeros(e.action_space.shape, np.float32))
     assert terminated and info["unstable"]
+    assert not [w for w in record if "share an object" in str(w.message)]  # a fresh info, not the last one's arrays
     e.close()
 
 

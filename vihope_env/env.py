@@ -9,6 +9,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 from dataclasses import dataclass
@@ -247,7 +248,7 @@ class InHandEnv(gym.Env):
         if _bad_state_warnings(sim.data) > bad_before or sim.is_unstable():
             warnings.warn("physics became unstable (NaN or runaway state); ending the episode",
                           RuntimeWarning, stacklevel=2)
-            info = dict(self._last_info, unstable=True)
+            info = dict(copy.deepcopy(self._last_info), unstable=True)   # a new info, sharing nothing
             obs = {k: v.copy() for k, v in (self._last_obs or {}).items()}
             return obs, 0.0, True, False, info
         obs, info = self._observe(self.np_random)

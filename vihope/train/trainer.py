@@ -40,7 +40,7 @@ from vihope.train.warm_start import load_initial_weights
 __all__ = ["Trainer", "CSV_COLUMNS"]
 
 CSV_COLUMNS = ("stage", "stage_epoch", "epoch", "lr", "seconds", "samples", "loss", "jaccard", "d_loss", "g_adv",
-               "point", "val_position_cm", "val_angular_deg", "val_add_cm", "val_add_s_cm", "val_iou", "val_cd")
+               "point", "val_position_cm", "val_angular_deg", "val_angular_sym_deg", "val_add_cm", "val_add_s_cm", "val_iou", "val_cd")
 _IMAGE_STAGES = ("gan", "pose", "e2e", "direct")
 
 
