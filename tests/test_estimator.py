@@ -167,10 +167,14 @@ def test_eval_cli_writes_tables(tmp_path, capsys):
                      val_samples=8)
     Trainer(ModelConfig(), tc, root, tmp_path / "v", progress=False).run()
     Trainer(ModelConfig(kind="voxel_cnn"), tc, root, tmp_path / "c", progress=False).run()
+    Trainer(ModelConfig(no_point_cloud=True), tc, root, tmp_path / "npc", progress=False).run()
     rc = eval_main(["--data", str(root), "--out", str(tmp_path / "rep"), "--tactile-sweep", "0,10",
-                    "--checkpoint", str(tmp_path / "v" / "model.pt"), str(tmp_path / "c" / "model.pt")])
+                    "--checkpoint", str(tmp_path / "v" / "model.pt"), str(tmp_path / "c" / "model.pt"),
+                    str(tmp_path / "npc" / "model.pt")])
     assert rc == 0
     text = (tmp_path / "rep" / "report.md").read_text()
+    # No-Point-Cloud has no 0-tactile-point run (nothing would be left): its cell reads "-"
+    assert "| No-Point-Cloud | - |" in text
     assert "Table I" in text and "Watkins-Valls-style" in text and "Table II" in text and "±" in text
     assert (tmp_path / "rep" / "occlusion_position.png").stat().st_size > 0
     res = json.loads((tmp_path / "rep" / "results.json").read_text())

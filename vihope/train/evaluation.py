@@ -210,8 +210,13 @@ def _tactile_section(pose: Sequence[dict], out: Path) -> list[str]:
                                   "mean": float(np.mean(r["tactile_sweep"][k][metric])),
                                   "ci": _ci(r["tactile_sweep"][k][metric])} for k in ks]
         plot_binned(series, "max tactile points", label, out / f"tactile_{metric}.png")
-        header = ["Method"] + [f"≤{int(b['lo'] + 0.5)}" for b in next(iter(series.values()))]
-        rows = [[n] + [f"{b['mean']:.3f}" for b in bins] for n, bins in series.items()]
+        # budgets differ between models (no 0-point row without depth): one column per budget, "-" where absent
+        budgets = sorted({int(b["lo"] + 0.5) for bins in series.values() for b in bins})
+        header = ["Method"] + [f"≤{k}" for k in budgets]
+        rows = []
+        for n, bins in series.items():
+            by_k = {int(b["lo"] + 0.5): b["mean"] for b in bins}
+            rows.append([n] + [f"{by_k[k]:.3f}" if k in by_k else "-" for k in budgets])
         md += [f"{label}:\n", markdown_table(header, rows), f"![{metric}](tactile_{metric}.png)\n"]
     return md
 
