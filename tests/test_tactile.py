@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vihope.geometry import pose_to_matrix, quat_from_axis_angle
-from vihope_env import tactile
+from vihope_env import tactile, tactile_field
 from vihope_env.objects import load_object, object_samples
 from vihope_env.tactile import TactileConfig, TactileSensor
 
@@ -137,7 +137,7 @@ def test_far_pads_are_skipped_and_zero(box):
     sensor = TactileSensor(TactileConfig(), np.full((4, 2), HALF))
     reading = sensor.measure(np.stack([far] * 4), OBJECT_POSE, fresh, spec.radius)
     assert reading.n_contacts == 0 and not reading.pressure.any()
-    assert fresh not in tactile._FIELDS      # nothing was looked up: far pads cost no query
+    assert fresh not in tactile_field._FIELDS      # nothing was looked up: far pads cost no query
     mixed = sensor.measure(np.stack([far, near, far, near]), OBJECT_POSE, fresh, spec.radius)
     assert not mixed.pressure[[0, 2]].any() and np.all(mixed.pressure[[1, 3]] > 0.5)
     assert mixed.n_contacts == 2 * 64

@@ -36,13 +36,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vihope_env.fastgeom import pose_matrix
-from vihope_env.tactile_field import _FIELDS, NearestSampleField, field_for, sample_spacing  # noqa: F401
+from vihope_env.tactile_field import NearestSampleField, field_for
 
 if TYPE_CHECKING:
     from vihope_env.objects.samples import ObjectSamples
 
-__all__ = ["TactileConfig", "TactileReading", "TactileSensor", "taxel_grid", "NearestSampleField", "field_for",
-           "sample_spacing"]
+__all__ = ["TactileConfig", "TactileReading", "TactileSensor", "taxel_grid"]
 
 MAX_RESOLUTION = 32
 
