@@ -9,7 +9,7 @@ import numpy as np
 
 from vihope.geometry import quat_canonical, quat_conjugate, quat_from_axis_angle, quat_multiply, quat_normalize
 
-__all__ = ["Symmetry", "fold_to_reference"]
+__all__ = ["Symmetry", "fold_to_reference", "discrete_set", "unit_axis"]
 
 
 @dataclass(frozen=True)
@@ -70,14 +70,16 @@ class Symmetry:
                         near_symmetric=bool(d.get("near_symmetric", False)))
 
 
-def _unit_axis(symmetry: Symmetry | None) -> np.ndarray | None:
+def unit_axis(symmetry: Symmetry | None) -> np.ndarray | None:
+    """The unit ``(3,)`` axis of a continuous symmetry, or None."""
     if symmetry is None or symmetry.axis is None:
         return None
     a = np.asarray(symmetry.axis, dtype=np.float64)
     return a / np.linalg.norm(a)
 
 
-def _discrete_set(symmetry: Symmetry | None) -> np.ndarray:
+def discrete_set(symmetry: Symmetry | None) -> np.ndarray:
+    """``(1 + K, 4)`` unit wxyz quaternions: the identity, then the declared discrete symmetries."""
     base = [np.array([1.0, 0.0, 0.0, 0.0])]
     if symmetry is not None:
         base += [quat_normalize(np.asarray(q, dtype=np.float64)) for q in symmetry.discrete]
@@ -95,8 +97,8 @@ def fold_to_reference(q: np.ndarray, q_ref: np.ndarray, symmetry: Symmetry | Non
     q = quat_normalize(q)
     if float(np.dot(q, q_ref)) < 0.0:  # align the sign first: q and -q then follow one path, bit for bit
         q = -q
-    base = _discrete_set(symmetry)
-    axis = _unit_axis(symmetry)
+    base = discrete_set(symmetry)
+    axis = unit_axis(symmetry)
     d = quat_multiply(quat_conjugate(q_ref), q)  # the residual rotation, body frame of q_ref
     s_conj = quat_conjugate(base)
     if axis is None:

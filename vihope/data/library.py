@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from vihope.data.manifest import OBJECTS_NAME, read_manifest, read_objects
-from vihope.geometry import quat_normalize, quat_to_matrix
-from vihope.symmetry import Symmetry
+from vihope.geometry import quat_to_matrix
+from vihope.symmetry import Symmetry, discrete_set, unit_axis
 
 __all__ = ["ObjectLibrary"]
 
@@ -94,14 +94,15 @@ class ObjectLibrary:
 
 def _symmetry_tables(symmetries: tuple[Symmetry, ...]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(O, K, 3, 3)`` discrete symmetry rotations, ``(O, 3)`` axes, ``(O,)`` has-axis flags (see the class)."""
-    used = [s if (s.is_symmetric and not s.near_symmetric) else Symmetry() for s in symmetries]
-    k = 1 + max((len(s.discrete) for s in used), default=0)
+    used = [s if (s.is_symmetric and not s.near_symmetric) else None for s in symmetries]
+    sets = [discrete_set(s) for s in used]                                   # (1 + K_o, 4), identity first
+    k = max(len(q) for q in sets) if sets else 1
     rots = np.tile(np.eye(3, dtype=np.float32), (len(used), k, 1, 1))
     axis = np.zeros((len(used), 3), np.float32)
-    for o, s in enumerate(used):
-        for j, q in enumerate(s.discrete):
-            rots[o, j + 1] = quat_to_matrix(quat_normalize(np.asarray(q, np.float64)))
-        if s.axis is not None:
-            axis[o] = np.asarray(s.axis, np.float64) / np.linalg.norm(s.axis)
-    has_axis = torch.tensor([s.axis is not None for s in used], dtype=torch.bool)
+    for o, (s, q) in enumerate(zip(used, sets)):
+        rots[o, :len(q)] = quat_to_matrix(q)
+        a = unit_axis(s)
+        if a is not None:
+            axis[o] = a
+    has_axis = torch.tensor([unit_axis(s) is not None for s in used], dtype=torch.bool)
     return torch.from_numpy(rots), torch.from_numpy(axis), has_axis
