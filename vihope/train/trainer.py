@@ -113,7 +113,9 @@ class Trainer:
                 "train_config": self.train_config.to_dict(), "train_samples": len(self.train_set),
                 "history": self.history, "final_metrics": self.history[-1] if self.history else {}}
 
-    def _save(self, stage_index: int, epochs_done: int, opts: dict[str, torch.optim.Optimizer]) -> None:
+    def _save(self, stage_index: int, epochs_done: int, opts: dict[str, torch.optim.Optimizer],
+              stage_snapshot: str | None = None) -> None:
+        """Write checkpoint.pt and model.pt (and ``stage_<stage_snapshot>.pt`` at the end of a stage)."""
         meta = self._metadata()
         state = {"stage_index": stage_index, "epochs_done": epochs_done,
                  "optimizers": {k: o.state_dict() for k, o in opts.items()},
@@ -121,10 +123,8 @@ class Trainer:
         base = model_payload(self.model, self.model_config, self.train_set.preprocess_config, meta)
         save_checkpoint(self.out_dir / "checkpoint.pt", {**base, "train_state": state})
         save_checkpoint(self.out_dir / "model.pt", base)
-
-    def _save_stage_snapshot(self, name: str) -> None:
-        base = model_payload(self.model, self.model_config, self.train_set.preprocess_config, self._metadata())
-        save_checkpoint(self.out_dir / f"stage_{name}.pt", base)
+        if stage_snapshot is not None:
+            save_checkpoint(self.out_dir / f"stage_{stage_snapshot}.pt", base)
 
     def _resume(self) -> tuple[int, int, dict | None]:
         path = self.out_dir / "checkpoint.pt"
@@ -213,9 +213,7 @@ class Trainer:
                 row = {"stage": stage.name, "stage_epoch": epoch + 1, "epoch": global_epoch, "lr": stage.lr,
                        "seconds": round(time.perf_counter() - t0, 3), **logs}
                 self.history.append(row)
-                self._save(si, epoch + 1, opts)
-                if epoch + 1 == stage.epochs:
-                    self._save_stage_snapshot(stage.name)
+                self._save(si, epoch + 1, opts, stage.name if epoch + 1 == stage.epochs else None)
                 self._write_logs()
                 if self.progress:
                     shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}
