@@ -82,8 +82,8 @@ def test_prefilled_grid_reads_like_the_lazy_one(obj):
     lazy = dataclasses.replace(samples)
     pre = dataclasses.replace(samples)
     sensor = TactileSensor(TactileConfig(resolution=16), np.full((6, 2), 0.01))
-    n = sensor.prepare(pre, outside=0.004, inside=0.002)
-    assert n > 0
+    status = sensor.prepare(pre, outside=0.004, inside=0.002)
+    assert status.startswith("filled ") and int(status.split()[1]) > 0
     rng = np.random.default_rng(2)
     for _ in range(5):
         pads = np.tile(np.eye(4), (6, 1, 1))

@@ -197,6 +197,7 @@ class InHandEnv(gym.Env):
                                   self.camera_config, shadows=self.scene_config.shadows) if need_render else None
         limits = sim.finger_ctrl_range
         world = _World(spec, sim, renderer, object_samples(spec), limits[:, 0].copy(), limits[:, 1].copy())
+        self._tactile.prepare(world.samples)   # the filled lookup grid, from the disk cache after the first time
         self._worlds[key] = world
         return world
 

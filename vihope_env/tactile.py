@@ -35,7 +35,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vihope_env import tactile_kernel
 from vihope_env.fastgeom import pose_matrix
+from vihope_env.tactile_cache import prefill_cached
 from vihope_env.tactile_field import NearestSampleField, field_for
 
 if TYPE_CHECKING:
@@ -114,7 +116,7 @@ class TactileSensor:
         >>> reading = sensor.measure(pad_poses, object_pose, object_samples(spec), spec.radius)
     """
 
-    def __init__(self, config: TactileConfig, pad_half_sizes: np.ndarray) -> None:
+    def __init__(self, config: TactileConfig, pad_half_sizes: np.ndarray, compiled: bool | None = None) -> None:
         half = np.asarray(pad_half_sizes, dtype=np.float64)
         if half.ndim != 2 or half.shape[1] != 2 or half.shape[0] < 1:
             raise ValueError(f"pad_half_sizes must have shape (P, 2) with P >= 1, got {half.shape}")
@@ -126,11 +128,29 @@ class TactileSensor:
         self.taxels_local = taxel_grid(half, config.resolution)           # (P, n, 3)
         self.pad_radius = np.linalg.norm(half, axis=1)                      # (P,)
         self.n_taxels = config.resolution ** 2
+        if compiled and not tactile_kernel.AVAILABLE:
+            raise ValueError("compiled=True needs numba, which cannot be imported here; pip install numba, "
+                             "or pass compiled=None/False for the numpy path")
+        self.compiled = tactile_kernel.enabled_by_default() if compiled is None else bool(compiled)
 
-    def prepare(self, samples: "ObjectSamples", outside: float = 0.003, inside: float = 0.002) -> int:
-        """Fill the lookup grid of ``samples`` ahead of time for a shell ``outside`` / ``inside`` (m)
-        around the surface (readings do not change; returns the number of cells filled)."""
-        return field_for(samples, margin=self.config.sensing_distance).prefill(outside, inside)
+    def prepare(self, samples: "ObjectSamples", outside: float | None = None, inside: float = 0.010,
+                cache: bool = True) -> str:
+        """Fill the lookup grid of ``samples`` ahead of time (readings do not change, only when the
+        k-d tree queries are paid).
+
+        Args:
+            outside, inside: the shell around the surface (m) to fill; ``outside=None`` = every cell a
+                taxel can read a non-zero pressure from (the grid's ``far_distance`` + two cells).
+            cache: with ``outside=None``, load/store the filled grid in the disk cache
+                (:mod:`vihope_env.tactile_cache`).
+        Returns:
+            "loaded", "built", "built, not cached", or "filled N cells" for an explicit shell.
+        """
+        field = field_for(samples, margin=self.config.sensing_distance)
+        if outside is None and cache:
+            return prefill_cached(field, inside)
+        outside = field.far_distance + 2.0 * field.cell if outside is None else outside
+        return f"filled {field.prefill(outside, inside)} cells"
 
     def measure(self, pad_poses_world: np.ndarray, object_pose_world: np.ndarray,
                 samples: "ObjectSamples", object_radius: float) -> TactileReading:
@@ -160,7 +180,9 @@ class TactileSensor:
         reach = float(object_radius) + self.pad_radius + s
         gap = pads[:, :3, 3] - obj[:3, 3]
         active = np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= reach)   # = np.linalg.norm(axis=1)
-        if active.size:
+        if active.size and self.compiled:
+            self._measure_compiled(pads, obj, active, samples, pressure, points, contact)
+        elif active.size:
             rot_wo, t_wo = obj[:3, :3], obj[:3, 3]
             rot = rot_wo.T @ pads[active, :3, :3]                                   # R_wo^T R_pad
             off = (pads[active, :3, 3] - t_wo) @ rot_wo                             # R_wo^T (t_pad - t_wo)
@@ -184,6 +206,19 @@ class TactileSensor:
                     contact[rows] = True
         return TactileReading(pressure=pressure.reshape(self.n_pads, r, r), points_world=points,
                               contact_mask=contact)
+
+    def _measure_compiled(self, pads: np.ndarray, obj: np.ndarray, active: np.ndarray, samples: "ObjectSamples",
+                          pressure: np.ndarray, points: np.ndarray, contact: np.ndarray) -> None:
+        """The numba path of :meth:`measure` (:mod:`vihope_env.tactile_kernel`): fills the outputs."""
+        cfg = self.config
+        field = field_for(samples, margin=cfg.sensing_distance)
+        rot, pos = np.ascontiguousarray(obj[:3, :3]), np.ascontiguousarray(obj[:3, 3])
+        q, flat, vals = tactile_kernel.taxel_cells(self.taxels_local, pads, active, rot, pos, field.lo, field.inv_cell,
+                                                   field.hi_index, field.strides, field.index)
+        vals = field.resolve(flat, vals)
+        tactile_kernel.taxel_readings(q, vals, active, self.n_taxels, field.planes, field.tolerance, field.spacing,
+                                      cfg.sensing_distance, float(cfg.threshold), rot, pos, pressure.reshape(-1),
+                                      points, contact)
 
     def _pressure(self, q: np.ndarray, ids: np.ndarray, field: NearestSampleField
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -31,6 +31,8 @@ __all__ = ["NearestSampleField", "field_for", "sample_spacing"]
 
 UNFILLED = -2
 ZERO = -1
+#: Lazy filling fills the unfilled cells of whole BLOCK^3 cubes of cells at once.
+BLOCK = 4
 # Safety margin (m) of the "pressure is exactly 0" test, far above float64 rounding (~1e-17 m).
 _ZERO_MARGIN = 1e-7
 
@@ -71,6 +73,10 @@ class NearestSampleField:
         index[:, [0, -1], :] = ZERO
         index[:, :, [0, -1]] = ZERO
         self.index = index.reshape(-1)
+        self._block_shape = -(-self.shape // BLOCK)
+        self._block_strides = np.array([self._block_shape[1] * self._block_shape[2], self._block_shape[2], 1],
+                                       dtype=np.int64)
+        self._block_offsets: np.ndarray | None = None
         self.kdtree = samples.kdtree
         self.planes = np.concatenate([samples.surface_points, samples.surface_normals], axis=1)
         self.spacing = sample_spacing(samples)
@@ -112,11 +118,28 @@ class NearestSampleField:
     def nearest(self, q: np.ndarray) -> np.ndarray:
         """Cell value ``(N,)`` of each point: its cell centre's nearest sample, or -1 (pressure 0)."""
         flat = self.cells_of(q)
-        vals = np.take(self.index, flat)
+        return self.resolve(flat, np.take(self.index, flat))
+
+    def resolve(self, flat: np.ndarray, vals: np.ndarray) -> np.ndarray:
+        """Cell values ``(N,)`` of cells ``flat (N,)`` read as ``vals``, with unfilled cells filled first."""
         if (vals == UNFILLED).any():
-            self._fill(np.unique(flat[vals == UNFILLED]))
+            self._fill(self._block_cells(flat[vals == UNFILLED]))
             vals = np.take(self.index, flat)
         return vals
+
+    def _block_cells(self, flat: np.ndarray) -> np.ndarray:
+        """The unfilled cells of every ``BLOCK``-cube of cells that holds one of ``flat``: filling
+        a neighbourhood at once pays the per-call cost of the k-d tree once for the cells the next
+        steps' taxels will reach (a cell's value does not depend on when it is filled)."""
+        ijk = np.stack(np.unravel_index(flat, tuple(self.shape)), axis=1) // BLOCK
+        blocks = np.unique(ijk @ self._block_strides)
+        if self._block_offsets is None:
+            o = np.stack(np.meshgrid(*(np.arange(BLOCK),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+            self._block_offsets = o
+        base = np.stack(np.unravel_index(blocks, tuple(self._block_shape)), axis=1) * BLOCK
+        cells = (base[:, None, :] + self._block_offsets[None]).reshape(-1, 3)
+        cells = cells[(cells < self.shape).all(axis=1)] @ self.strides
+        return cells[self.index[cells] == UNFILLED]
 
     def prefill(self, outside: float, inside: float) -> int:
         """Fill every unfilled cell whose centre lies within ``outside`` (m) outside or ``inside`` (m)
@@ -134,7 +157,7 @@ class NearestSampleField:
         if todo.size == 0:
             return 0
         centres = self._centres(todo)
-        dist, nn = self.kdtree.query(centres, k=1, distance_upper_bound=reach)
+        dist, nn = self.kdtree.query(centres, k=1, distance_upper_bound=reach, workers=-1)
         found = np.isfinite(dist)
         todo, centres, nn = todo[found], centres[found], nn[found]
         side = np.einsum("ij,ij->i", centres - self.planes[nn, :3], self.planes[nn, 3:])

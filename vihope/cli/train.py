@@ -43,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(f"--{stage}-epochs", type=int, default=None, help=f"override the {stage} stage's epochs")
     p.add_argument("--rotation-weight", type=float, default=None,
                    help="weight of the auxiliary symmetric rotation loss (default: the preset's; paper: 0)")
+    p.add_argument("--no-head-standardization", action="store_true",
+                   help="do not z-score the pose heads' inputs at the start of the pose stage")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--samples-per-epoch", type=int, default=None)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest on a shared 2-core CPU)")
@@ -64,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
                                    "batch_size": args.batch_size, "samples_per_epoch": args.samples_per_epoch,
                                    "seed": args.seed, "rotation_weight": args.rotation_weight}.items()
                  if v is not None}
+    if args.no_head_standardization:
+        overrides["standardize_head_inputs"] = False
     try:
         train_config = preset(args.preset, **overrides)
         model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,

@@ -10,6 +10,12 @@ of Zhou et al. (CVPR 2019; output 6, Gram-Schmidt to a matrix, then a quaternion
 project's CPU training budget a direct quaternion head did not learn rotation at all within 6
 epochs (validation angular error stayed at ~125 deg, chance level), the known effect of the
 discontinuity of 4-D rotation parameterisations. The heads' outputs and losses are unchanged.
+
+Input standardisation: the heads' input parts have very different scales (latents of order 1-10,
+``mu^p`` in metres, ``sigma^p`` of a few cm). ``input_mean`` / ``input_std`` (buffers, saved with the
+weights) z-score the features before the MLPs; the trainer sets them from the frozen features at the
+start of the ``pose`` stage (:meth:`PoseHeads.set_input_statistics`). They default to the identity,
+which is also what checkpoints written before they existed load with.
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ class PoseHeads(nn.Module):
             raise ValueError(f"rotation_representation must be one of {ROTATION_REPRESENTATIONS}, "
                              f"got {rotation_representation!r}")
         self.in_dim = in_dim
+        self.register_buffer("input_mean", torch.zeros(in_dim))
+        self.register_buffer("input_std", torch.ones(in_dim))
         self.representation = rotation_representation
         self.translation = mlp(in_dim, hidden, 3)
         identity = [1.0, 0.0, 0.0, 0.0] if rotation_representation == "quaternion" else [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
@@ -52,9 +60,30 @@ class PoseHeads(nn.Module):
             self.translation[-1].weight.mul_(0.1)
             self.translation[-1].bias.zero_()
 
+    def set_input_statistics(self, features: torch.Tensor) -> None:
+        """Set ``input_mean`` / ``input_std`` from ``(N >= 2, D)`` features (constant ones keep std 1)."""
+        if features.ndim != 2 or features.shape[1] != self.in_dim or features.shape[0] < 2:
+            raise ValueError(f"set_input_statistics expects (N >= 2, {self.in_dim}) features, "
+                             f"got {tuple(features.shape)}")
+        features = features.detach().double()
+        mean, std = features.mean(dim=0), features.std(dim=0)
+        std = torch.where(std < 1e-6, torch.ones_like(std), std.clamp_min(1e-4))
+        self.input_mean.copy_(mean.to(self.input_mean.dtype))
+        self.input_std.copy_(std.to(self.input_std.dtype))
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):
+        # Checkpoints from before input standardisation: identity statistics, identical outputs.
+        for name, fill in (("input_mean", torch.zeros), ("input_std", torch.ones)):
+            if prefix + name not in state_dict:
+                state_dict[prefix + name] = fill(self.in_dim)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
+
     def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if features.ndim != 2 or features.shape[1] != self.in_dim:
             raise ValueError(f"PoseHeads expects (B, {self.in_dim}) features, got {tuple(features.shape)}")
+        features = (features - self.input_mean) / self.input_std
         position = mu + sigma[:, None] * self.translation(features)
         r = self.rotation(features)
         if self.representation == "quaternion":

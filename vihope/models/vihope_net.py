@@ -63,13 +63,17 @@ class ViHOPENet(nn.Module):
             return latent_partial
         return self.generator(latent_partial, self.gan_condition(image_feature))
 
-    def pose(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Pose heads on ``concat(l̂^c, f_i, mu^p, sigma^p, l^p)``."""
+    def head_features(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``(B, D)`` pose-head input ``concat(l̂^c, f_i, mu^p, sigma^p, l^p)`` (no ``f_i`` for No-Vis-MLP)."""
         parts = [latent]
         if not self.config.no_vis_mlp:
             parts.append(enc["image_feature"])
         parts += [enc["mu"], enc["sigma"][:, None], enc["latent_partial"]]
-        return self.heads(torch.cat(parts, dim=1), enc["mu"], enc["sigma"])
+        return torch.cat(parts, dim=1)
+
+    def pose(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pose heads on :meth:`head_features`: ``(position (B, 3) m, quaternion (B, 4))``."""
+        return self.heads(self.head_features(latent, enc), enc["mu"], enc["sigma"])
 
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = True) -> dict[str, torch.Tensor]:
         enc = self.encode_inputs(batch)

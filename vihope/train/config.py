@@ -49,6 +49,8 @@ class TrainConfig:
         augment: colour jitter + Gaussian blur on the image during training.
         jitter: strength of brightness/contrast/saturation jitter, in [0, 1).
         blur_prob: probability of blurring an image.
+        standardize_head_inputs: at the start of the ``pose`` stage, z-score the pose heads' inputs
+            with statistics of the frozen training features (:mod:`vihope.train.head_stats`).
         seed: seeds the torch.Generator behind every random draw of training (and the model init).
         max_target_points: cap on object samples for the voxel targets (None = all).
     """
@@ -71,6 +73,7 @@ class TrainConfig:
     augment: bool = True
     jitter: float = 0.3
     blur_prob: float = 0.3
+    standardize_head_inputs: bool = True
     seed: int = 0
     max_target_points: int | None = None
 
@@ -88,8 +91,9 @@ class TrainConfig:
         if self.val_samples is not None:
             _int_in("val_samples", self.val_samples, 1, 10 ** 9)
         _int_in("loss_points", self.loss_points, 1, 100_000)
-        if not isinstance(self.augment, bool):
-            raise ValueError(f"TrainConfig.augment must be a bool, got {self.augment!r}")
+        for name in ("augment", "standardize_head_inputs"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TrainConfig.{name} must be a bool, got {getattr(self, name)!r}")
         _float_in("jitter", self.jitter, 0.0, 0.99)
         _float_in("blur_prob", self.blur_prob, 0.0, 1.0)
         _int_in("seed", self.seed, 0, 2 ** 63 - 1)

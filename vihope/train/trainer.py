@@ -33,6 +33,7 @@ from vihope.data.shards import write_atomic
 from vihope.models import ModelConfig, build_model
 from vihope.train.augment import augment_images
 from vihope.train.config import TrainConfig
+from vihope.train.head_stats import set_head_input_statistics
 from vihope.train.stages import Stage, configure_stage, plan_stages, train_step
 from vihope.train.validate import validate
 from vihope.train.warm_start import load_initial_weights
@@ -197,6 +198,8 @@ class Trainer:
             first = start_epoch if si == start_stage else 0
             if first >= stage.epochs:
                 continue
+            if stage.name == "pose" and first == 0 and self.train_config.standardize_head_inputs:
+                set_head_input_statistics(self.model, self.train_set)
             opts = configure_stage(self.model, stage)
             if opt_states is not None and si == start_stage and first > 0:
                 for k, o in opts.items():
