@@ -34,3 +34,23 @@ def test_pose_heads_start_at_identity(rep):
     assert torch.allclose(q.abs(), torch.tensor([1.0, 0.0, 0.0, 0.0]).expand(3, 4), atol=1e-6)
     with pytest.raises(ValueError, match="rotation_representation"):
         PoseHeads(10, (16,), "euler")
+
+
+def test_pose_head_standardisation_and_old_checkpoints():
+    torch.manual_seed(0)
+    heads = PoseHeads(6, (16,), "6d")
+    feats = torch.randn(64, 6) * torch.tensor([1.0, 10.0, 0.01, 1.0, 3.0, 0.5]) + 2.0
+    mu, sigma = torch.zeros(64, 3), torch.full((64,), 0.05)
+    ref = PoseHeads(6, (16,), "6d")
+    ref.load_state_dict({k: v for k, v in heads.state_dict().items() if not k.startswith("input_")})  # old format
+    assert torch.equal(ref.input_mean, torch.zeros(6)) and torch.equal(ref.input_std, torch.ones(6))
+    heads.set_input_statistics(feats)
+    z = (feats - feats.mean(0)) / feats.std(0)
+    for a, b in zip(heads(feats, mu, sigma), ref(z, mu, sigma)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    const = feats.clone()
+    const[:, 0] = 3.0
+    heads.set_input_statistics(const)
+    assert heads.input_std[0] == 1.0                 # a constant input keeps std 1, not 0
+    with pytest.raises(ValueError, match=r"expects \(N >= 2, 6\)"):
+        heads.set_input_statistics(feats[:1])
