@@ -134,9 +134,13 @@ def test_resume_matches_uninterrupted_run(root, tmp_path):
 def test_baselines_train(root, tmp_path, kind):
     tc = TrainConfig(ae_epochs=1, gan_epochs=0, pose_epochs=1, e2e_epochs=0, batch_size=8, samples_per_epoch=16,
                      val_samples=8)
-    last = Trainer(ModelConfig(kind=kind), tc, root, tmp_path, progress=False).run()
+    trainer = Trainer(ModelConfig(kind=kind), tc, root, tmp_path, progress=False)
+    last = trainer.run()
     assert last["stage"] == ("completion" if kind == "voxel_cnn" else "direct")
     assert ("val_iou" in last) == (kind == "voxel_cnn")
+    if kind != "voxel_cnn":   # the direct stage standardises the heads' inputs too (mu^p, sigma^p in metres)
+        std = trainer.model.heads.input_std
+        assert not torch.equal(std, torch.ones_like(std))
 
 
 def test_train_config_validation():

@@ -198,7 +198,7 @@ class Trainer:
             first = start_epoch if si == start_stage else 0
             if first >= stage.epochs:
                 continue
-            if stage.name == "pose" and first == 0 and self.train_config.standardize_head_inputs:
+            if stage.name in ("pose", "direct") and first == 0 and self.train_config.standardize_head_inputs:
                 set_head_input_statistics(self.model, self.train_set)
             opts = configure_stage(self.model, stage)
             if opt_states is not None and si == start_stage and first > 0:
