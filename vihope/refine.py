@@ -159,6 +159,15 @@ class ICPRefiner:
         #: what the last :meth:`refine` did: "refined", "rejected: ..." or "not refined: ...".
         self.last_status = ""
 
+    @property
+    def uses_ground_truth(self) -> bool:
+        """As the base's (an oracle base needs :meth:`set_ground_truth` before each frame)."""
+        return bool(getattr(self.base, "uses_ground_truth", False))
+
+    def set_ground_truth(self, pose: np.ndarray) -> None:
+        """Pass the true pose on to an oracle base."""
+        self.base.set_ground_truth(pose)
+
     def reset(self) -> None:
         """Reset the base estimator's state (if it has any)."""
         if hasattr(self.base, "reset"):

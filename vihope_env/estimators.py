@@ -1,5 +1,6 @@
-"""Estimators that need the simulator's knowledge: the oracle (true pose + controlled errors) and a
-factory for the model-based ICP tracker over the env's objects.
+"""Estimators that need the simulator's knowledge: the oracle (true pose + controlled errors), and
+factories for the model-based ICP tracker and the ICP refiner (:mod:`vihope.refine`) over the env's
+objects.
 
 Any object with ``estimate(frame) -> PoseEstimate`` (and optionally ``reset()``) plugs into
 :class:`vihope_env.wrappers.ViHOPEObservation` and the tracking benchmark.
@@ -16,7 +17,7 @@ import numpy as np
 from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.geometry import quat_canonical, quat_from_axis_angle, quat_from_rotvec, quat_multiply
 
-__all__ = ["OracleConfig", "OracleEstimator", "make_icp_tracker"]
+__all__ = ["OracleConfig", "OracleEstimator", "make_icp_tracker", "make_icp_refiner"]
 
 
 @dataclass(frozen=True)
@@ -88,15 +89,33 @@ class OracleEstimator:
         return [self.estimate(f) for f in frames]
 
 
-def make_icp_tracker(object_names: Sequence[str] | None = None, config=None):
-    """A :class:`vihope.icp.ICPTracker` knowing the surface samples of the given default objects."""
-    from vihope.icp import ICPConfig, ICPTracker
+def _object_models(object_names: Sequence[str] | None):
+    """``({name: (surface points, normals)}, {name: Symmetry})`` of default objects (all when None)."""
     from vihope_env.objects.samples import object_samples
     from vihope_env.objects.spec import load_object
     from vihope_env.objects.ycb_catalog import default_object_names
 
-    models = {}
+    models, symmetries = {}, {}
     for name in object_names or default_object_names():
-        s = object_samples(load_object(name))
+        spec = load_object(name)
+        s = object_samples(spec)
         models[name] = (s.surface_points, s.surface_normals)
+        symmetries[name] = spec.symmetry
+    return models, symmetries
+
+
+def make_icp_tracker(object_names: Sequence[str] | None = None, config=None):
+    """A :class:`vihope.icp.ICPTracker` knowing the surface samples of the given default objects."""
+    from vihope.icp import ICPConfig, ICPTracker
+
+    models, _ = _object_models(object_names)
     return ICPTracker(models, config or ICPConfig())
+
+
+def make_icp_refiner(base, object_names: Sequence[str] | None = None, config=None):
+    """``base`` wrapped in a :class:`vihope.refine.ICPRefiner` with the default objects' surface
+    samples and symmetry metadata (flips the symmetry makes identical are left to ``base``)."""
+    from vihope.refine import ICPRefiner, RefineConfig
+
+    models, symmetries = _object_models(object_names)
+    return ICPRefiner(base, models, symmetries, config or RefineConfig())

@@ -102,6 +102,20 @@ def make_method(spec, object_names) -> Any:
     Raises FileNotFoundError for a missing checkpoint (the caller skips ``optional`` methods).
     """
     kind, params = spec.kind, dict(spec.params)
+    refine = params.pop("refine", None)
+    if refine is not None:
+        if kind not in ("checkpoint", "oracle"):
+            raise ValueError(f"method {spec.name!r}: 'refine' applies to kinds 'checkpoint' and 'oracle', not {kind!r}")
+        if not isinstance(refine, (bool, dict)):
+            raise ValueError(f"method {spec.name!r}: 'refine' must be true/false or a table of RefineConfig "
+                             f"fields, got {refine!r}")
+        base = make_method(dataclasses.replace(spec, params=params), object_names)
+        if refine is False:
+            return base
+        from vihope.refine import RefineConfig
+        from vihope_env.estimators import make_icp_refiner
+
+        return make_icp_refiner(base, object_names, RefineConfig(**refine) if isinstance(refine, dict) else None)
     if kind == "checkpoint":
         from vihope.estimator import load_estimator
         from vihope.resources import resource_path
