@@ -48,9 +48,16 @@ def test_pose_head_standardisation_and_old_checkpoints():
     z = (feats - feats.mean(0)) / feats.std(0)
     for a, b in zip(heads(feats, mu, sigma), ref(z, mu, sigma)):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    heads.set_input_statistics(feats, columns=(2, 4))            # only those columns
+    z = feats.clone()
+    z[:, 2:4] = (feats[:, 2:4] - feats[:, 2:4].mean(0)) / feats[:, 2:4].std(0)
+    for a, b in zip(heads(feats, mu, sigma), ref(z, mu, sigma)):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=2e-4)   # float32 rounding of a 0.01-wide column
     const = feats.clone()
     const[:, 0] = 3.0
     heads.set_input_statistics(const)
     assert heads.input_std[0] == 1.0                 # a constant input keeps std 1, not 0
     with pytest.raises(ValueError, match=r"expects \(N >= 2, 6\)"):
         heads.set_input_statistics(feats[:1])
+    with pytest.raises(ValueError, match="columns must be a range"):
+        heads.set_input_statistics(feats, columns=(4, 9))

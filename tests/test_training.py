@@ -168,18 +168,19 @@ def test_cli(root, tmp_path, capsys):
         train_main(["--data", str(root), "--out", str(tmp_path / "y"), "--ablation", "no_hands"])
 
 
-def test_pose_heads_are_standardised_from_the_frozen_features(trained, root):
+def test_pose_heads_standardise_the_metric_inputs(trained, root):
     out, trainer = trained
-    heads = trainer.model.heads
-    assert not torch.equal(heads.input_std, torch.ones_like(heads.input_std))   # set at the pose stage
-    # the statistics are those of the training features the pose stage saw (measured at its start;
-    # e2e only moves G and FE_I a little), and they travel with the checkpoint
+    heads, model = trainer.model.heads, trainer.model
+    lo, hi = model.head_geometry_columns            # mu^p (3), sigma^p (1), in metres
+    assert hi - lo == 4
+    assert torch.all(heads.input_std[lo:hi] < 0.5) and torch.all(heads.input_std[lo:hi] > 0)
+    others = torch.cat([heads.input_std[:lo], heads.input_std[hi:]])
+    assert torch.equal(others, torch.ones_like(others))          # learned features are not rescaled
     from vihope.checkpoint import load_model
-    model, _, _, _ = load_model(out / "model.pt")
-    assert torch.equal(model.heads.input_mean, heads.input_mean)
-    mu_col = heads.in_dim - 128 - 4   # columns: l̂^c (128), f_i (128), mu^p (3), sigma^p (1), l^p (128)
+    loaded, _, _, _ = load_model(out / "model.pt")
+    assert torch.equal(loaded.heads.input_mean, heads.input_mean)
     ds = VisuoTactileDataset(root, "train")
-    assert abs(float(heads.input_mean[mu_col + 2]) - float(ds.data["mu"][:, 2].float().mean())) < 0.05
+    assert abs(float(heads.input_mean[lo + 2]) - float(ds.data["mu"][:, 2].float().mean())) < 0.02
     tc = TrainConfig(**{**TINY.to_dict(), "standardize_head_inputs": False, "ae_epochs": 0, "gan_epochs": 0,
                                           "e2e_epochs": 0, "pose_epochs": 1})
     plain = Trainer(ModelConfig(), tc, root, out.parent / "plain_heads", progress=False)

@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rotation-weight", type=float, default=None,
                    help="weight of the auxiliary symmetric rotation loss (default: the preset's; paper: 0)")
     p.add_argument("--no-head-standardization", action="store_true",
-                   help="do not z-score the pose heads' inputs at the start of the pose stage")
+                   help="do not z-score the pose heads' metric inputs (mu^p, sigma^p) at the start of the pose stage")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--samples-per-epoch", type=int, default=None)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest on a shared 2-core CPU)")

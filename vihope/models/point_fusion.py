@@ -76,6 +76,12 @@ class PointFusionNet(nn.Module):
         self.point_mlp2 = _pointwise([fused_in + pf + config.image_feature_dim, 128, 128])
         self.heads = PoseHeads(128 + config.image_feature_dim + 4, config.head_hidden, config.rotation_representation)
 
+    @property
+    def head_geometry_columns(self) -> tuple[int, int]:
+        """``[start, stop)`` of ``mu^p, sigma^p`` (metres) in the heads' input."""
+        start = 128 + self.config.image_feature_dim
+        return start, start + 4
+
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = False) -> dict[str, torch.Tensor]:
         cfg = self.config
         cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)

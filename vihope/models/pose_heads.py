@@ -11,10 +11,13 @@ project's CPU training budget a direct quaternion head did not learn rotation at
 epochs (validation angular error stayed at ~125 deg, chance level), the known effect of the
 discontinuity of 4-D rotation parameterisations. The heads' outputs and losses are unchanged.
 
-Input standardisation: the heads' input parts have very different scales (latents of order 1-10,
-``mu^p`` in metres, ``sigma^p`` of a few cm). ``input_mean`` / ``input_std`` (buffers, saved with the
-weights) z-score the features before the MLPs; the trainer sets them from the frozen features at the
-start of the ``pose`` stage (:meth:`PoseHeads.set_input_statistics`). They default to the identity,
+Input standardisation: the learned parts of the heads' input (latents, image features) are of order
+1, but ``mu^p`` (metres, a spread of ~2 cm about ~0.4 m) and ``sigma^p`` (a few cm) are not.
+``input_mean`` / ``input_std`` (buffers, saved with the weights) z-score chosen columns before the
+MLPs; the trainer sets them for the ``mu^p, sigma^p`` columns at the start of the first pose stage
+(:meth:`PoseHeads.set_input_statistics`). Learned features are left alone: their statistics at that
+point can be those of an untrained network (No-Shape-Completion's image encoder, the baselines), and
+dividing by their tiny spread would amplify every later change. The buffers default to the identity,
 which is also what checkpoints written before they existed load with.
 """
 
@@ -60,16 +63,23 @@ class PoseHeads(nn.Module):
             self.translation[-1].weight.mul_(0.1)
             self.translation[-1].bias.zero_()
 
-    def set_input_statistics(self, features: torch.Tensor) -> None:
-        """Set ``input_mean`` / ``input_std`` from ``(N >= 2, D)`` features (constant ones keep std 1)."""
+    def set_input_statistics(self, features: torch.Tensor, columns: tuple[int, int] | None = None) -> None:
+        """Set ``input_mean`` / ``input_std`` from ``(N >= 2, D)`` features, for the columns
+        ``[start, stop)`` only (None = all); the other columns keep mean 0, std 1, and so does a
+        constant column."""
         if features.ndim != 2 or features.shape[1] != self.in_dim or features.shape[0] < 2:
             raise ValueError(f"set_input_statistics expects (N >= 2, {self.in_dim}) features, "
                              f"got {tuple(features.shape)}")
-        features = features.detach().double()
+        lo, hi = (0, self.in_dim) if columns is None else (int(columns[0]), int(columns[1]))
+        if not 0 <= lo < hi <= self.in_dim:
+            raise ValueError(f"columns must be a range [start, stop) within [0, {self.in_dim}], got {columns}")
+        features = features.detach().double()[:, lo:hi]
         mean, std = features.mean(dim=0), features.std(dim=0)
         std = torch.where(std < 1e-6, torch.ones_like(std), std.clamp_min(1e-4))
-        self.input_mean.copy_(mean.to(self.input_mean.dtype))
-        self.input_std.copy_(std.to(self.input_std.dtype))
+        self.input_mean.zero_()
+        self.input_std.fill_(1.0)
+        self.input_mean[lo:hi] = mean.to(self.input_mean.dtype)
+        self.input_std[lo:hi] = std.to(self.input_std.dtype)
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                               error_msgs):

@@ -63,6 +63,12 @@ class ViHOPENet(nn.Module):
             return latent_partial
         return self.generator(latent_partial, self.gan_condition(image_feature))
 
+    @property
+    def head_geometry_columns(self) -> tuple[int, int]:
+        """``[start, stop)`` of ``mu^p, sigma^p`` (metres) in :meth:`head_features`."""
+        start = self.config.latent_dim + (0 if self.config.no_vis_mlp else self.config.image_feature_dim)
+        return start, start + 4
+
     def head_features(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, D)`` pose-head input ``concat(l̂^c, f_i, mu^p, sigma^p, l^p)`` (no ``f_i`` for No-Vis-MLP)."""
         parts = [latent]

@@ -49,8 +49,8 @@ class TrainConfig:
         augment: colour jitter + Gaussian blur on the image during training.
         jitter: strength of brightness/contrast/saturation jitter, in [0, 1).
         blur_prob: probability of blurring an image.
-        standardize_head_inputs: at the start of the ``pose`` stage, z-score the pose heads' inputs
-            with statistics of the frozen training features (:mod:`vihope.train.head_stats`).
+        standardize_head_inputs: at the start of the ``pose`` (``direct``) stage, z-score the pose
+            heads' metric inputs ``mu^p, sigma^p`` with training-set statistics (:mod:`vihope.train.head_stats`).
         seed: seeds the torch.Generator behind every random draw of training (and the model init).
         max_target_points: cap on object samples for the voxel targets (None = all).
     """

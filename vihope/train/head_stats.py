@@ -1,13 +1,12 @@
 """Input statistics of the pose heads, measured on the frozen features at the start of the ``pose`` stage.
 
-The pose MLPs see ``concat(l̂^c, f_i, mu^p, sigma^p, l^p)``, whose parts differ in scale by orders of
-magnitude (``mu^p`` in metres, ``sigma^p`` of a few cm, latents of order 1-10). Z-scoring them with
-statistics of the training features (``TrainConfig.standardize_head_inputs``) lets one learning
-rate fit all inputs. ViHOPE measures them at the start of its ``pose`` stage (frozen features); the
-ViTa/DenseFusion baselines at the start of their single ``direct`` stage (features of the freshly
-initialised network: the statistics matter for ``mu^p``/``sigma^p``, the rest the network adapts to).
-The samples are evenly spaced over the train split: no random draw, so the training RNG stream is
-the same with and without it.
+The pose MLPs see ``concat(l̂^c, f_i, mu^p, sigma^p, l^p)``: learned features of order 1, and the
+partial cloud's centroid ``mu^p`` and scale ``sigma^p`` in metres (a spread of 2-3 cm), which an MLP
+initialised for unit inputs barely sees. ``TrainConfig.standardize_head_inputs`` z-scores those
+metric columns (the model's ``head_geometry_columns``) with statistics of the training set, measured
+at the start of ViHOPE's ``pose`` stage and of the baselines' ``direct`` stage. Learned features are
+not rescaled (see :mod:`vihope.models.pose_heads`). The samples are evenly spaced over the train
+split: no random draw, so the training RNG stream is the same with and without it.
 """
 
 from __future__ import annotations
@@ -48,5 +47,5 @@ def set_head_input_statistics(model: nn.Module, dataset: VisuoTactileDataset, ma
             model(dataset.batch(idx[s:s + batch_size]), decode=False)
     finally:
         hook.remove()
-    heads.set_input_statistics(torch.cat(feats))
+    heads.set_input_statistics(torch.cat(feats), getattr(model, "head_geometry_columns", None))
     return take
