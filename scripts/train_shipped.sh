@@ -1,29 +1,34 @@
 #!/usr/bin/env bash
 # Rebuild every shipped checkpoint and the tuned filter from scratch on a CPU machine (the commands
-# that made assets/; see assets/checkpoints/MODEL_CARD.md for times and metrics). The ablations reuse
-# the full model's autoencoder (and, for No-Vis-MLP, its cGAN) through the stage snapshots
-# stage_ae.pt / stage_gan.pt that vihope-train writes, so only the switched part differs.
+# that made assets/; see assets/checkpoints/MODEL_CARD.md for times and metrics).
+# 1. the shape-completion stages of ViHOPE (autoencoder, cGAN) in their own run, leaving the stage
+#    snapshots stage_ae.pt / stage_gan.pt; 2. ViHOPE's pose + end-to-end stages warm-started from
+#    stage_gan.pt, and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
+#    the cGAN; the others: the autoencoder), so only the switched part differs; 3. the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 DATA=data/vihope_default
 R=runs
-V=$R/vihope_default
+C=$R/vihope_completion
 vihope-data generate --out "$DATA" --workers 2 --seed 0
 common=(--data "$DATA" --preset default --pose-epochs 24 --e2e-epochs 10 --threads 1 --no-progress)
-vihope-train "${common[@]}" --out $V --export assets/checkpoints/vihope_default.pt
+vihope-train --data "$DATA" --preset default --pose-epochs 0 --e2e-epochs 0 --threads 1 --no-progress --out $C
+vihope-train "${common[@]}" --out $R/vihope_default --ae-epochs 0 --gan-epochs 0 \
+             --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
+             --export assets/checkpoints/vihope_default.pt
+for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do
+  vihope-train "${common[@]}" --out $R/$ablation --ablation $ablation --ae-epochs 0 \
+               --init-from $C/stage_ae.pt --init-modules encoder,decoder --export assets/checkpoints/$ablation.pt
+done
+vihope-train "${common[@]}" --out $R/no_vis_mlp --ablation no_vis_mlp --ae-epochs 0 --gan-epochs 0 \
+             --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
+             --export assets/checkpoints/no_vis_mlp.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 12 --e2e-epochs 10 --threads 1 --no-progress \
              --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 6 --e2e-epochs 4 --threads 1 --no-progress \
              --out $R/densefusion --model densefusion --export assets/checkpoints/densefusion.pt
-for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do
-  vihope-train "${common[@]}" --out $R/$ablation --ablation $ablation --ae-epochs 0 \
-               --init-from $V/stage_ae.pt --init-modules encoder,decoder --export assets/checkpoints/$ablation.pt
-done
-vihope-train "${common[@]}" --out $R/no_vis_mlp --ablation no_vis_mlp --ae-epochs 0 --gan-epochs 0 \
-             --init-from $V/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
-             --export assets/checkpoints/no_vis_mlp.pt
 vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --threads 1 --no-progress \
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt

@@ -64,8 +64,9 @@ class RefineConfig:
         free_space_weight: metres of RMS a 100 % free-space violation costs a hypothesis.
         min_points: fewer cloud points leave the base estimate unchanged.
         max_rms: a final fit with a larger trimmed RMS is rejected (the base estimate is kept).
-        model_points: each object model is subsampled (evenly) to at most this many surface points:
-            the k-d tree queries dominate the cost, and point-to-plane ICP needs few model points.
+        model_points: each object model is subsampled (evenly) to at most this many surface points
+            (the k-d tree queries dominate the cost; but on the quick suite 3,000 instead of all
+            20,000 default samples lost most of the gain on the banana: 12 -> 54 deg).
     """
 
     hypothesis_iterations: int = 8
@@ -77,7 +78,7 @@ class RefineConfig:
     free_space_weight: float = 0.02
     min_points: int = 30
     max_rms: float = 0.005
-    model_points: int = 3000
+    model_points: int = 20000
 
     def __post_init__(self) -> None:
         for name, hi in (("hypothesis_iterations", 1000), ("iterations", 1000)):
