@@ -2,18 +2,22 @@
 ``HandManipulateBlock_ContinuousTouchSensors-v1`` (Gymnasium-Robotics) in the same run.
 
 Speeds are medians over repeats (these machines are shared and noisy); only ``env.step`` calls are
-timed (episode resets, which settle the grasp, are not), for our env and the peer alike.
+timed (episode resets, which settle the grasp, are not), for our env and the peer alike. With numba
+available, physics + tactile is also measured on the numpy tactile path (``VIHOPE_ENV_NUMBA=0``).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
 from typing import Any
 
 import numpy as np
+
+from vihope_env import tactile_kernel
 
 __all__ = ["measure_env", "measure_peer", "run_perf"]
 
@@ -101,6 +105,17 @@ def run_perf(peer_python: str | None = None, steps: int = 200, repeats: int = 5)
     result["physics_tactile_32x32"] = measure_env(steps, repeats, modalities=("tactile", "proprio"),
                                                   tactile_resolution=32)
     result["full_observation"] = measure_env(steps, repeats)
+    result["tactile_backend"] = "numba" if tactile_kernel.enabled_by_default() else "numpy"
+    if tactile_kernel.enabled_by_default():   # the same step with the numpy tactile path, for comparison
+        previous = os.environ.get("VIHOPE_ENV_NUMBA")
+        os.environ["VIHOPE_ENV_NUMBA"] = "0"
+        try:
+            result["physics_tactile_numpy_path"] = measure_env(steps, repeats, modalities=("tactile", "proprio"))
+        finally:
+            if previous is None:
+                os.environ.pop("VIHOPE_ENV_NUMBA", None)
+            else:
+                os.environ["VIHOPE_ENV_NUMBA"] = previous
     result["peer"] = measure_peer(peer_python, steps=max(steps, 500), repeats=repeats)
     if result["peer"].get("available"):
         result["physics_tactile_vs_peer"] = (result["physics_tactile"]["steps_per_s"]
