@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,7 +31,7 @@ from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.geometry import (backproject_depth, matrix_to_quat, pose_to_matrix, project_points,
                              quat_from_rotvec, quat_to_matrix)
 
-__all__ = ["ICPConfig", "ICPTracker", "ICPResult", "icp_point_to_plane", "free_space_violation",
+__all__ = ["ICPConfig", "ICPTracker", "ICPResult", "icp_point_to_plane", "best_hypothesis", "free_space_violation",
            "orientation_hypotheses", "sample_surface", "visuotactile_cloud"]
 
 
@@ -258,6 +258,28 @@ def free_space_violation(pose: np.ndarray, model_points: np.ndarray, model_norma
     return float(violated.mean())
 
 
+def best_hypothesis(scene: np.ndarray, tree: cKDTree, model_points: np.ndarray, model_normals: np.ndarray,
+                    inits: Sequence[np.ndarray], iterations: int, max_dist: float, frame: VisuoTactileFrame,
+                    free_space_weight: float, trim_fraction: float = 1.0, rotation_tol: float = 1e-3,
+                    translation_tol: float = 1e-4) -> ICPResult:
+    """The best of short ICP fits from each initial pose ``(7,)`` of ``inits``: lowest trimmed RMS
+    plus ``free_space_weight`` times :func:`free_space_violation` (on ~500 model points; skipped
+    when the weight is 0 or the frame's mask is empty). Arguments as :func:`icp_point_to_plane`."""
+    check = slice(None, None, max(1, len(model_points) // 500))
+    use_free_space = free_space_weight > 0 and bool(np.any(frame.mask))
+    best, best_score = None, math.inf
+    for init in inits:
+        res = icp_point_to_plane(scene, tree, model_points, model_normals, init, iterations, max_dist,
+                                 trim_fraction, rotation_tol, translation_tol)
+        score = res.rms
+        if use_free_space:
+            score += free_space_weight * free_space_violation(res.pose, model_points[check], model_normals[check],
+                                                              frame)
+        if score < best_score:
+            best, best_score = res, score
+    return best
+
+
 class ICPTracker:
     """Frame-to-model point-to-plane ICP tracker over a set of known objects.
 
@@ -323,25 +345,16 @@ class ICPTracker:
 
     def _acquire(self, cloud: np.ndarray, model: tuple, frame: VisuoTactileFrame) -> ICPResult:
         c = self.config
-        pts, nrm = model[0], model[1]
+        pts = model[0]
         centroid = cloud.mean(axis=0)
         model_centre = pts.mean(axis=0)
         # the visible surface lies in front of the object's centre: start half a radius behind it
         radius = float(np.mean(np.linalg.norm(pts - model_centre, axis=1)))
         centre = centroid + 0.5 * radius * centroid / max(float(np.linalg.norm(centroid)), 1e-9)
-        coarse = _subsample(cloud, c.hypothesis_points)
-        check = slice(None, None, max(1, len(pts) // 500))  # ~500 model points for the free-space test
-        use_free_space = c.free_space_weight > 0 and bool(np.any(frame.mask))
-        best, best_score = None, math.inf
-        for q in self._hypotheses:
-            t0 = centre - quat_to_matrix(q) @ model_centre
-            res = self._fit(coarse, model, np.concatenate([t0, q]), c.hypothesis_iterations,
-                            c.init_correspondence_distance)
-            score = res.rms
-            if use_free_space:
-                score += c.free_space_weight * free_space_violation(res.pose, pts[check], nrm[check], frame)
-            if score < best_score:
-                best, best_score = res, score
+        inits = [np.concatenate([centre - quat_to_matrix(q) @ model_centre, q]) for q in self._hypotheses]
+        best = best_hypothesis(_subsample(cloud, c.hypothesis_points), model[2], pts, model[1], inits,
+                               c.hypothesis_iterations, c.init_correspondence_distance, frame, c.free_space_weight,
+                               c.trim_fraction, c.rotation_tol, c.translation_tol)
         return self._fit(cloud, model, best.pose, c.max_iterations, c.max_correspondence_distance)
 
     def _predicted_pose(self) -> np.ndarray:

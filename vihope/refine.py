@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.geometry import quat_canonical, quat_multiply, quat_to_matrix
-from vihope.icp import _subsample, free_space_violation, icp_point_to_plane, visuotactile_cloud
+from vihope.icp import _subsample, best_hypothesis, icp_point_to_plane, visuotactile_cloud
 from vihope.symmetry import Symmetry, fold_to_reference
 
 __all__ = ["RefineConfig", "ICPRefiner", "flip_classes", "flip_hypotheses", "FLIPS"]
@@ -148,7 +148,7 @@ class ICPRefiner:
         if not models:
             raise ValueError("models is empty: give {object_name: (points (M, 3), normals (M, 3))}")
         self.base, self.config = base, config
-        self._models: dict[str, tuple[np.ndarray, np.ndarray, cKDTree, np.ndarray]] = {}
+        self._models: dict[str, tuple[np.ndarray, np.ndarray, cKDTree, Symmetry | None]] = {}
         for name, (pts, nrm) in models.items():
             pts, nrm = np.asarray(pts, np.float64), np.asarray(nrm, np.float64)
             if pts.ndim != 2 or pts.shape[1] != 3 or nrm.shape != pts.shape or len(pts) < 6:
@@ -196,20 +196,11 @@ class ICPRefiner:
         if len(cloud) < c.min_points:
             self.last_status = f"not refined: {len(cloud)} cloud points < min_points {c.min_points}"
             return est
-        coarse = _subsample(cloud, c.hypothesis_points)
-        check = slice(None, None, max(1, len(pts) // 500))
-        use_free_space = c.free_space_weight > 0 and bool(np.any(frame.mask))
         to_camera = -quat_to_matrix(est.quaternion).T @ np.asarray(est.position, np.float64)
         flips = flip_hypotheses(symmetry, to_camera / max(float(np.linalg.norm(to_camera)), 1e-9))
-        best, best_score = None, math.inf
-        for f in flips:
-            init = np.concatenate([est.position, quat_multiply(est.quaternion, f)])
-            fit = icp_point_to_plane(coarse, tree, pts, nrm, init, c.hypothesis_iterations, c.hypothesis_distance)
-            score = fit.rms
-            if use_free_space:
-                score += c.free_space_weight * free_space_violation(fit.pose, pts[check], nrm[check], frame)
-            if score < best_score:
-                best, best_score = fit, score
+        inits = [np.concatenate([est.position, quat_multiply(est.quaternion, f)]) for f in flips]
+        best = best_hypothesis(_subsample(cloud, c.hypothesis_points), tree, pts, nrm, inits, c.hypothesis_iterations,
+                               c.hypothesis_distance, frame, c.free_space_weight)
         final = icp_point_to_plane(cloud, tree, pts, nrm, best.pose, c.iterations, c.distance)
         ms = est.latency_ms + (time.perf_counter() - start) * 1e3
         if not (final.rms <= c.max_rms and np.all(np.isfinite(final.pose))):

@@ -37,7 +37,7 @@ import numpy as np
 
 from vihope_env import tactile_kernel
 from vihope_env.fastgeom import pose_matrix
-from vihope_env.tactile_cache import prefill_cached
+from vihope_env.tactile_cache import INSIDE, prefill_cached
 from vihope_env.tactile_field import NearestSampleField, field_for
 
 if TYPE_CHECKING:
@@ -133,14 +133,14 @@ class TactileSensor:
                              "or pass compiled=None/False for the numpy path")
         self.compiled = tactile_kernel.enabled_by_default() if compiled is None else bool(compiled)
 
-    def prepare(self, samples: "ObjectSamples", outside: float | None = None, inside: float = 0.010,
+    def prepare(self, samples: "ObjectSamples", outside: float | None = None, inside: float = INSIDE,
                 cache: bool = True) -> str:
         """Fill the lookup grid of ``samples`` ahead of time (readings do not change, only when the
         k-d tree queries are paid).
 
         Args:
             outside, inside: the shell around the surface (m) to fill; ``outside=None`` = every cell a
-                taxel can read a non-zero pressure from (the grid's ``far_distance`` + two cells).
+                taxel can read a non-zero pressure from (the grid's ``nonzero_reach``).
             cache: with ``outside=None``, load/store the filled grid in the disk cache
                 (:mod:`vihope_env.tactile_cache`).
         Returns:
@@ -149,7 +149,7 @@ class TactileSensor:
         field = field_for(samples, margin=self.config.sensing_distance)
         if outside is None and cache:
             return prefill_cached(field, inside)
-        outside = field.far_distance + 2.0 * field.cell if outside is None else outside
+        outside = field.nonzero_reach if outside is None else outside
         return f"filled {field.prefill(outside, inside)} cells"
 
     def measure(self, pad_poses_world: np.ndarray, object_pose_world: np.ndarray,

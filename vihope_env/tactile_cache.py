@@ -28,7 +28,7 @@ import numpy as np
 
 from vihope_env.tactile_field import NearestSampleField
 
-__all__ = ["cache_dir", "prefill_cached", "FORMAT_VERSION"]
+__all__ = ["cache_dir", "prefill_cached", "FORMAT_VERSION", "INSIDE"]
 
 FORMAT_VERSION = 1
 #: Prefill depth inside the surface (m): pads squeezing the object reach ~7 mm deep; deeper cells fill lazily.
@@ -86,8 +86,8 @@ def _store(path: Path, field: NearestSampleField) -> bool:
 
 def prefill_cached(field: NearestSampleField, inside: float = INSIDE, folder: str | os.PathLike | None = None
                    ) -> str:
-    """Fill ``field`` for every cell from ``field.far_distance`` (+ two cells) outside to ``inside`` (m)
-    inside the surface, from the disk cache when it holds this grid.
+    """Fill ``field`` for every cell from ``field.nonzero_reach`` outside to ``inside`` (m) inside the
+    surface, from the disk cache when it holds this grid.
 
     Args:
         field: a freshly built grid (nothing filled lazily yet, or only cells of this shell).
@@ -96,7 +96,7 @@ def prefill_cached(field: NearestSampleField, inside: float = INSIDE, folder: st
     Returns:
         "loaded", "built" (and stored), or "built, not cached" (the folder is not writable).
     """
-    outside = float(field.far_distance + 2.0 * field.cell)   # + the gap the far-outside marking leaves
+    outside = float(field.nonzero_reach)
     path = Path(folder if folder is not None else cache_dir()) / f"tactile_grid_{_key(field, outside, inside)}.npz"
     if path.exists() and _load(path, field):
         return "loaded"

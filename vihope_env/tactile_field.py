@@ -31,8 +31,6 @@ __all__ = ["NearestSampleField", "field_for", "sample_spacing"]
 
 UNFILLED = -2
 ZERO = -1
-#: Lazy filling fills the unfilled cells of whole BLOCK^3 cubes of cells at once.
-BLOCK = 4
 # Safety margin (m) of the "pressure is exactly 0" test, far above float64 rounding (~1e-17 m).
 _ZERO_MARGIN = 1e-7
 
@@ -73,15 +71,15 @@ class NearestSampleField:
         index[:, [0, -1], :] = ZERO
         index[:, :, [0, -1]] = ZERO
         self.index = index.reshape(-1)
-        self._block_shape = -(-self.shape // BLOCK)
-        self._block_strides = np.array([self._block_shape[1] * self._block_shape[2], self._block_shape[2], 1],
-                                       dtype=np.int64)
-        self._block_offsets: np.ndarray | None = None
         self.kdtree = samples.kdtree
         self.planes = np.concatenate([samples.surface_points, samples.surface_normals], axis=1)
         self.spacing = sample_spacing(samples)
         self.tolerance = self.spacing + 0.5 * np.sqrt(3.0) * cell
         self.far_distance = self.margin + self.tolerance + np.sqrt(3.0) * cell + _ZERO_MARGIN
+        #: Outside the surface, every cell farther than this (m) from the samples reads 0 or is marked
+        #: so: :meth:`prefill` to this distance fills every cell a taxel outside can read from (the
+        #: far-outside marking, which bounds distances from cell centres, leaves up to two cells).
+        self.nonzero_reach = self.far_distance + 2.0 * cell
         self.n_far_outside = self._mark_far_outside() if mark_far_outside else 0
 
     def _mark_far_outside(self) -> int:
@@ -123,23 +121,9 @@ class NearestSampleField:
     def resolve(self, flat: np.ndarray, vals: np.ndarray) -> np.ndarray:
         """Cell values ``(N,)`` of cells ``flat (N,)`` read as ``vals``, with unfilled cells filled first."""
         if (vals == UNFILLED).any():
-            self._fill(self._block_cells(flat[vals == UNFILLED]))
+            self._fill(np.unique(flat[vals == UNFILLED]))
             vals = np.take(self.index, flat)
         return vals
-
-    def _block_cells(self, flat: np.ndarray) -> np.ndarray:
-        """The unfilled cells of every ``BLOCK``-cube of cells that holds one of ``flat``: filling
-        a neighbourhood at once pays the per-call cost of the k-d tree once for the cells the next
-        steps' taxels will reach (a cell's value does not depend on when it is filled)."""
-        ijk = np.stack(np.unravel_index(flat, tuple(self.shape)), axis=1) // BLOCK
-        blocks = np.unique(ijk @ self._block_strides)
-        if self._block_offsets is None:
-            o = np.stack(np.meshgrid(*(np.arange(BLOCK),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-            self._block_offsets = o
-        base = np.stack(np.unravel_index(blocks, tuple(self._block_shape)), axis=1) * BLOCK
-        cells = (base[:, None, :] + self._block_offsets[None]).reshape(-1, 3)
-        cells = cells[(cells < self.shape).all(axis=1)] @ self.strides
-        return cells[self.index[cells] == UNFILLED]
 
     def prefill(self, outside: float, inside: float) -> int:
         """Fill every unfilled cell whose centre lies within ``outside`` (m) outside or ``inside`` (m)
