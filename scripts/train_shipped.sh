@@ -2,7 +2,8 @@
 # Rebuild every shipped checkpoint and the tuned filter from scratch on a CPU machine (the commands
 # that made assets/; see assets/checkpoints/MODEL_CARD.md for times and metrics).
 # 1. the shape-completion stages of ViHOPE (autoencoder, cGAN) in their own run, leaving the stage
-#    snapshots stage_ae.pt / stage_gan.pt; 2. ViHOPE's pose + end-to-end stages warm-started from
+#    snapshots stage_ae.pt / stage_gan.pt; 2. ViHOPE's pose stage (on cached frozen head inputs,
+#    120 x 6,144 samples) + end-to-end stage, cosine learning rates, warm-started from
 #    stage_gan.pt, and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
 #    the cGAN; the others: the autoencoder), so only the switched part differs; 3. the baselines.
 set -euo pipefail
@@ -13,7 +14,7 @@ DATA=data/vihope_default
 R=runs
 C=$R/vihope_completion
 vihope-data generate --out "$DATA" --workers 2 --seed 0
-common=(--data "$DATA" --preset default --pose-epochs 24 --e2e-epochs 10 --threads 1 --no-progress)
+common=(--data "$DATA" --preset default --pose-epochs 120 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress)
 vihope-train --data "$DATA" --preset default --pose-epochs 0 --e2e-epochs 0 --threads 1 --no-progress --out $C
 vihope-train "${common[@]}" --out $R/vihope_default --ae-epochs 0 --gan-epochs 0 \
              --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
@@ -25,8 +26,8 @@ done
 vihope-train "${common[@]}" --out $R/no_vis_mlp --ablation no_vis_mlp --ae-epochs 0 --gan-epochs 0 \
              --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
              --export assets/checkpoints/no_vis_mlp.pt
-vihope-train --data "$DATA" --preset default --pose-epochs 12 --e2e-epochs 10 --threads 1 --no-progress \
-             --out $R/vita --model vita --export assets/checkpoints/vita.pt
+vihope-train --data "$DATA" --preset default --pose-epochs 12 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
+             --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 6 --e2e-epochs 4 --threads 1 --no-progress \
              --out $R/densefusion --model densefusion --export assets/checkpoints/densefusion.pt
 vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --threads 1 --no-progress \

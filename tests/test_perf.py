@@ -14,3 +14,26 @@ def test_perf_reports_every_rate_and_an_unavailable_peer(tmp_path):
     assert "physics_tactile_vs_peer" not in out
     assert out["tactile_backend"] == ("numba" if tactile_kernel.enabled_by_default() else "numpy")
     assert ("physics_tactile_numpy_path" in out) == tactile_kernel.enabled_by_default()
+
+
+def test_render_breakdown_reports_the_passes(capsys):
+    import gymnasium as gym
+    from vihope_env.bench.render_profile import render_breakdown
+    from vihope_env.cli.bench import main
+
+    out = render_breakdown(steps=3, repeats=1, image_size=(64, 48))
+    for key in ("step_full_observation_ms", "step_without_camera_ms", "pass_a_rgb_depth_ms", "passes_a_b_ms",
+                "pass_a_hand_hidden_ms"):
+        assert out[key] > 0, key
+    assert out["hand_drawing_ms"] == out["pass_a_rgb_depth_ms"] - out["pass_a_hand_hidden_ms"]
+    assert (out["image_width"], out["image_height"]) == (64.0, 48.0)
+    env = gym.make("ViHOPE-InHand-v0", image_size=(64, 48))
+    env.reset(seed=0)
+    assert env.unwrapped.camera.K.shape == (3, 3)                  # the public handle the profile uses
+    env.close()
+    blind = gym.make("ViHOPE-InHand-v0", modalities=("tactile", "proprio"))
+    blind.reset(seed=0)
+    assert blind.unwrapped.camera is None
+    blind.close()
+    assert main(["perf", "--render-breakdown", "--steps", "2", "--repeats", "1"]) == 0
+    assert "hand_drawing_ms" in capsys.readouterr().out

@@ -61,14 +61,33 @@ def test_a_flipped_estimate_of_an_asymmetric_object_is_fixed(banana):
     assert out.latency_ms > 0
 
 
-def test_geometrically_identical_flips_are_left_to_the_estimator():
+def test_geometrically_identical_flips_are_left_to_the_appearance_check():
     frame, truth = _frame("scissors")
     turned_over = quat_multiply(truth[3:], quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), np.pi))
     est = PoseEstimate(truth[:3] + 0.002, turned_over)
-    refiner = make_icp_refiner(OracleEstimator(), ["scissors"])
-    out = refiner.refine(frame, est)
+    geometric = make_icp_refiner(OracleEstimator(), ["scissors"], RefineConfig(appearance=False))
+    out = geometric.refine(frame, est)
     assert angular_error_deg(truth[None, 3:], out.pose[None, 3:])[0] > 170   # still turned over: its choice
     assert np.linalg.norm(out.position - truth[:3]) < 0.002
+    colored = make_icp_refiner(OracleEstimator(), ["scissors"])               # colours: the image decides
+    out = colored.refine(frame, est)
+    assert colored.last_status == "refined; appearance chose another flip"
+    assert angular_error_deg(truth[None, 3:], out.pose[None, 3:])[0] < 3
+    right = colored.refine(frame, PoseEstimate(truth[:3] + 0.002, truth[3:]))
+    assert colored.last_status == "refined; appearance kept the estimator's flip"
+    assert angular_error_deg(truth[None, 3:], right.pose[None, 3:])[0] < 3
+
+
+def test_refine_config_checks_the_appearance_fields():
+    with pytest.raises(ValueError, match="appearance_margin must be a number in"):
+        RefineConfig(appearance_margin=-0.1)
+    with pytest.raises(ValueError, match="RefineConfig.appearance must be a bool"):
+        RefineConfig(appearance=1)
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    with pytest.raises(ValueError, match="colors must be"):
+        ICPRefiner(OracleEstimator(), {"x": (pts, pts, np.full((50, 3), 2.0))})
+    with pytest.raises(ValueError, match="must be \\(points, normals\\) or"):
+        ICPRefiner(OracleEstimator(), {"x": (pts,)})
 
 
 def test_unusable_input_passes_through(banana):

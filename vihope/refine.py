@@ -11,8 +11,11 @@ the classical "estimate, then ICP" of pose-estimation pipelines (PoseCNN+ICP, De
 refiner), applied after the estimator and usable with any of them.
 
 Flips that the object's declared symmetry makes geometrically identical are never tried against
-each other: for a near-symmetric object (a mustard bottle's front/back, scissors turned over) the
-geometry cannot choose, so that choice stays the estimator's, which sees the image.
+each other by the geometry: for a near-symmetric object (a mustard bottle's front/back, scissors
+turned over) it cannot choose. That choice is the estimator's, which sees the image, unless the
+object model carries surface colours: then the appearance check (:mod:`vihope.appearance`) refits
+each geometrically equivalent flip of the final pose and keeps the one whose visible colours agree
+best with the image (by more than ``appearance_margin``; else the estimator's choice stands).
 
 If the cloud is too small, the base estimate is invalid, or the refined fit's RMS exceeds
 ``max_rms``, the base estimate is returned unchanged; :attr:`ICPRefiner.last_status` says which.
@@ -31,7 +34,8 @@ from scipy.spatial import cKDTree
 
 from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.geometry import quat_canonical, quat_multiply, quat_to_matrix
-from vihope.icp import _subsample, best_hypothesis, icp_point_to_plane, visuotactile_cloud
+from vihope.appearance import appearance_cost
+from vihope.icp import ICPResult, _subsample, best_hypothesis, icp_point_to_plane, visuotactile_cloud
 from vihope.symmetry import Symmetry, fold_to_reference
 
 __all__ = ["RefineConfig", "ICPRefiner", "flip_classes", "flip_hypotheses", "FLIPS"]
@@ -67,6 +71,11 @@ class RefineConfig:
         model_points: each object model is subsampled (evenly) to at most this many surface points
             (the k-d tree queries dominate the cost; but on the quick suite 3,000 instead of all
             20,000 default samples lost most of the gain on the banana: 12 -> 54 deg).
+        appearance: run the appearance check on near-symmetric objects whose model has colours.
+        appearance_margin: the check replaces the estimator's flip only when another one's colour
+            cost (:func:`vihope.appearance.appearance_cost`, in [0, 2]) is lower by more than this.
+        appearance_iterations: ICP iterations refitting each alternative flip.
+        appearance_points: model points (evenly subsampled) the colour cost is measured on.
     """
 
     hypothesis_iterations: int = 8
@@ -79,11 +88,19 @@ class RefineConfig:
     min_points: int = 30
     max_rms: float = 0.005
     model_points: int = 20000
+    appearance: bool = True
+    appearance_margin: float = 0.02
+    appearance_iterations: int = 5
+    appearance_points: int = 3000
 
     def __post_init__(self) -> None:
-        for name, hi in (("hypothesis_iterations", 1000), ("iterations", 1000)):
+        _check("appearance", isinstance(self.appearance, bool), self.appearance, "a bool")
+        m = self.appearance_margin
+        _check("appearance_margin", isinstance(m, (int, float)) and not isinstance(m, bool) and math.isfinite(m)
+               and 0 <= m <= 2, m, "a number in [0, 2]")
+        for name, hi in (("hypothesis_iterations", 1000), ("iterations", 1000), ("appearance_iterations", 1000)):
             _check(name, _int_in(getattr(self, name), 1, hi), getattr(self, name), f"an integer in [1, {hi}]")
-        for name in ("hypothesis_points", "points", "min_points", "model_points"):
+        for name in ("hypothesis_points", "points", "min_points", "model_points", "appearance_points"):
             _check(name, _int_in(getattr(self, name), 6, 10 ** 7), getattr(self, name), "an integer >= 6")
         for name in ("hypothesis_distance", "distance", "max_rms"):
             _check(name, _positive(getattr(self, name)), getattr(self, name), "a finite distance > 0 m")
@@ -130,7 +147,8 @@ class ICPRefiner:
 
     Args:
         base: any object with ``estimate(frame) -> PoseEstimate`` (ViHOPE, a baseline, an oracle).
-        models: object name -> ``(points (M, 3), normals (M, 3))`` object-frame surface samples (m).
+        models: object name -> ``(points (M, 3), normals (M, 3))`` object-frame surface samples (m),
+            optionally with a third element ``colors (M, 3)`` (RGB in [0, 1]) for the appearance check.
         symmetries: object name -> :class:`Symmetry` (objects not listed: no symmetry).
         config: :class:`RefineConfig`.
 
@@ -139,7 +157,7 @@ class ICPRefiner:
         >>> est = refined.estimate(frame)   # frame.object_name selects the model     # doctest: +SKIP
     """
 
-    def __init__(self, base: Any, models: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    def __init__(self, base: Any, models: Mapping[str, tuple[np.ndarray, ...]],
                  symmetries: Mapping[str, Symmetry] | None = None, config: RefineConfig = RefineConfig()) -> None:
         if not hasattr(base, "estimate"):
             raise ValueError(f"base must have estimate(frame), got {type(base).__name__}")
@@ -149,12 +167,24 @@ class ICPRefiner:
             raise ValueError("models is empty: give {object_name: (points (M, 3), normals (M, 3))}")
         self.base, self.config = base, config
         self._models: dict[str, tuple[np.ndarray, np.ndarray, cKDTree, Symmetry | None]] = {}
-        for name, (pts, nrm) in models.items():
-            pts, nrm = np.asarray(pts, np.float64), np.asarray(nrm, np.float64)
+        #: object name -> ``(points, normals, colours)`` subsampled for the appearance check.
+        self._colored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        for name, model in models.items():
+            if len(model) not in (2, 3):
+                raise ValueError(f"model {name!r} must be (points, normals) or (points, normals, colors), "
+                                 f"got {len(model)} arrays")
+            pts, nrm = np.asarray(model[0], np.float64), np.asarray(model[1], np.float64)
             if pts.ndim != 2 or pts.shape[1] != 3 or nrm.shape != pts.shape or len(pts) < 6:
                 raise ValueError(f"model {name!r} must be (points (M, 3), normals (M, 3)) with M >= 6, "
                                  f"got {pts.shape} and {nrm.shape}")
             nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+            if len(model) == 3:
+                col = np.asarray(model[2], np.float64)
+                if col.shape != pts.shape or not np.all(np.isfinite(col)) or col.min() < 0 or col.max() > 1:
+                    raise ValueError(f"model {name!r} colors must be (M, 3) = {pts.shape} RGB in [0, 1], "
+                                     f"got shape {col.shape}")
+                n = config.appearance_points
+                self._colored[name] = (_subsample(pts, n), _subsample(nrm, n), _subsample(col, n))
             pts, nrm = _subsample(pts, config.model_points), _subsample(nrm, config.model_points)
             self._models[name] = (pts, nrm, cKDTree(pts), (symmetries or {}).get(name))
         #: what the last :meth:`refine` did: "refined", "rejected: ..." or "not refined: ...".
@@ -174,20 +204,44 @@ class ICPRefiner:
         if hasattr(self.base, "reset"):
             self.base.reset()
 
-    def _model_for(self, name: str | None):
+    def _name_for(self, name: str | None) -> str:
         if name is None and len(self._models) == 1:
-            return next(iter(self._models.values()))
+            return next(iter(self._models))
         if name not in self._models:
             raise ValueError(f"unknown object {name!r}: the refiner has models for {sorted(self._models)}; "
                              "set frame.object_name to one of them")
-        return self._models[name]
+        return name
+
+    def _appearance_choice(self, name: str, frame: VisuoTactileFrame, cloud: np.ndarray,
+                           fit: ICPResult) -> tuple[ICPResult, str]:
+        """``fit`` or the refit of a geometrically equivalent flip of it whose colours agree better."""
+        pts, nrm, tree, symmetry = self._models[name]
+        c = self.config
+        if not c.appearance or name not in self._colored or symmetry is None or not symmetry.near_symmetric:
+            return fit, ""
+        equivalent = flip_classes(symmetry)[0][1:]          # flips the geometry cannot tell from the identity
+        cp, cn, cc = self._colored[name]
+        best_cost, _ = appearance_cost(fit.pose, cp, cn, cc, frame)
+        if not equivalent.size or not math.isfinite(best_cost):
+            return fit, ""
+        best, note = fit, "; appearance kept the estimator's flip"
+        for f in equivalent:
+            init = np.concatenate([fit.pose[:3], quat_multiply(fit.pose[3:], f)])
+            alt = icp_point_to_plane(cloud, tree, pts, nrm, init, c.appearance_iterations, c.distance)
+            if not (alt.rms <= c.max_rms and np.all(np.isfinite(alt.pose))):
+                continue
+            cost, _ = appearance_cost(alt.pose, cp, cn, cc, frame)
+            if math.isfinite(cost) and cost < best_cost - c.appearance_margin:
+                best, best_cost, note = alt, cost, "; appearance chose another flip"
+        return best, note
 
     def refine(self, frame: VisuoTactileFrame, est: PoseEstimate) -> PoseEstimate:
         """Refine ``est`` (the base estimate of ``frame``); returns a new estimate (or ``est``)."""
         start = time.perf_counter()
         if not isinstance(frame, VisuoTactileFrame):
             raise ValueError(f"refine expects a VisuoTactileFrame, got {type(frame).__name__}")
-        pts, nrm, tree, symmetry = self._model_for(frame.object_name)
+        name = self._name_for(frame.object_name)
+        pts, nrm, tree, symmetry = self._models[name]
         c = self.config
         if not est.valid:
             self.last_status = "not refined: the base estimate is invalid"
@@ -206,7 +260,9 @@ class ICPRefiner:
         if not (final.rms <= c.max_rms and np.all(np.isfinite(final.pose))):
             self.last_status = f"rejected: RMS {final.rms * 1e3:.1f} mm > max_rms {c.max_rms * 1e3:.1f} mm"
             return dataclasses.replace(est, latency_ms=ms)
-        self.last_status = "refined"
+        final, note = self._appearance_choice(name, frame, cloud, final)
+        ms = est.latency_ms + (time.perf_counter() - start) * 1e3
+        self.last_status = "refined" + note
         return dataclasses.replace(est, position=final.pose[:3].copy(), quaternion=quat_canonical(final.pose[3:]),
                                    latency_ms=ms)
 

@@ -324,6 +324,13 @@ class InHandEnv(gym.Env):
         return self._world.sim
 
     @property
+    def camera(self) -> CameraRenderer | None:
+        """The current episode's camera renderer (after reset; None when nothing is rendered)."""
+        if self._world is None:
+            raise RuntimeError("call reset() first")
+        return self._world.renderer
+
+    @property
     def object_spec(self) -> ObjectSpec:
         """The object of the current episode (after reset)."""
         if self._world is None:

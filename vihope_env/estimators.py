@@ -89,9 +89,10 @@ class OracleEstimator:
         return [self.estimate(f) for f in frames]
 
 
-def _object_models(object_names: Sequence[str] | None):
-    """``({name: (surface points, normals)}, {name: Symmetry})`` of default objects (all when None)."""
-    from vihope_env.objects.samples import object_samples
+def _object_models(object_names: Sequence[str] | None, colors: bool = False):
+    """``({name: (surface points, normals[, colours])}, {name: Symmetry})`` of default objects (all
+    when None); ``colors`` adds each sample's surface colour (RGB in [0, 1])."""
+    from vihope_env.objects.samples import object_samples, surface_colors
     from vihope_env.objects.spec import load_object
     from vihope_env.objects.ycb_catalog import default_object_names
 
@@ -100,6 +101,8 @@ def _object_models(object_names: Sequence[str] | None):
         spec = load_object(name)
         s = object_samples(spec)
         models[name] = (s.surface_points, s.surface_normals)
+        if colors:
+            models[name] += (surface_colors(spec, s.surface_points),)
         symmetries[name] = spec.symmetry
     return models, symmetries
 
@@ -114,8 +117,9 @@ def make_icp_tracker(object_names: Sequence[str] | None = None, config=None):
 
 def make_icp_refiner(base, object_names: Sequence[str] | None = None, config=None):
     """``base`` wrapped in a :class:`vihope.refine.ICPRefiner` with the default objects' surface
-    samples and symmetry metadata (flips the symmetry makes identical are left to ``base``)."""
+    samples, their colours (for the appearance check of near-symmetric flips) and symmetry metadata."""
     from vihope.refine import ICPRefiner, RefineConfig
 
-    models, symmetries = _object_models(object_names)
-    return ICPRefiner(base, models, symmetries, config or RefineConfig())
+    config = config or RefineConfig()
+    models, symmetries = _object_models(object_names, colors=config.appearance)
+    return ICPRefiner(base, models, symmetries, config)

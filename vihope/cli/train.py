@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from vihope.models import ABLATIONS, MODEL_KINDS, ModelConfig
-from vihope.train.config import PRESETS, preset
+from vihope.train.config import LR_SCHEDULES, PRESETS, preset
 from vihope.train.trainer import Trainer
 
 __all__ = ["main", "build_parser"]
@@ -45,6 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weight of the auxiliary symmetric rotation loss (default: the preset's; paper: 0)")
     p.add_argument("--no-head-standardization", action="store_true",
                    help="do not z-score the pose heads' metric inputs (mu^p, sigma^p) at the start of the pose stage")
+    p.add_argument("--no-feature-cache", action="store_true",
+                   help="run the pose stage on the full network each step instead of on cached frozen head inputs")
+    p.add_argument("--lr-schedule", default=None, choices=LR_SCHEDULES,
+                   help="per-stage learning-rate schedule (default: the preset's, constant)")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--samples-per-epoch", type=int, default=None)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest on a shared 2-core CPU)")
@@ -64,10 +68,13 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {k: v for k, v in {"ae_epochs": args.ae_epochs, "gan_epochs": args.gan_epochs,
                                    "pose_epochs": args.pose_epochs, "e2e_epochs": args.e2e_epochs,
                                    "batch_size": args.batch_size, "samples_per_epoch": args.samples_per_epoch,
-                                   "seed": args.seed, "rotation_weight": args.rotation_weight}.items()
+                                   "seed": args.seed, "rotation_weight": args.rotation_weight,
+                                   "lr_schedule": args.lr_schedule}.items()
                  if v is not None}
     if args.no_head_standardization:
         overrides["standardize_head_inputs"] = False
+    if args.no_feature_cache:
+        overrides["cache_pose_features"] = False
     try:
         train_config = preset(args.preset, **overrides)
         model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,

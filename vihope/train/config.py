@@ -15,9 +15,12 @@ Baselines: ``vita``/``densefusion`` train in one "direct" stage (lr ``lr_pose``,
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
-__all__ = ["TrainConfig", "PRESETS", "preset"]
+__all__ = ["TrainConfig", "PRESETS", "preset", "LR_SCHEDULES", "stage_lr"]
+
+LR_SCHEDULES = ("constant", "cosine")
 
 
 def _int_in(name: str, v: object, lo: int, hi: int) -> None:
@@ -51,6 +54,11 @@ class TrainConfig:
         blur_prob: probability of blurring an image.
         standardize_head_inputs: at the start of the ``pose`` (``direct``) stage, z-score the pose
             heads' metric inputs ``mu^p, sigma^p`` with training-set statistics (:mod:`vihope.train.head_stats`).
+        cache_pose_features: in ViHOPE's ``pose`` stage (heads only, the rest frozen), compute the
+            heads' inputs once per split and train on them (:mod:`vihope.train.feature_cache`; about
+            2.5x cheaper per sample; no image augmentation in that stage).
+        lr_schedule: "constant" (each stage at its learning rate) or "cosine" (each stage decays
+            from its learning rate to 0 over its epochs, half a cosine, set per epoch).
         seed: seeds the torch.Generator behind every random draw of training (and the model init).
         max_target_points: cap on object samples for the voxel targets (None = all).
     """
@@ -74,6 +82,8 @@ class TrainConfig:
     jitter: float = 0.3
     blur_prob: float = 0.3
     standardize_head_inputs: bool = True
+    cache_pose_features: bool = True
+    lr_schedule: str = "constant"
     seed: int = 0
     max_target_points: int | None = None
 
@@ -91,7 +101,9 @@ class TrainConfig:
         if self.val_samples is not None:
             _int_in("val_samples", self.val_samples, 1, 10 ** 9)
         _int_in("loss_points", self.loss_points, 1, 100_000)
-        for name in ("augment", "standardize_head_inputs"):
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        for name in ("augment", "standardize_head_inputs", "cache_pose_features"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TrainConfig.{name} must be a bool, got {getattr(self, name)!r}")
         _float_in("jitter", self.jitter, 0.0, 0.99)
@@ -122,6 +134,15 @@ PRESETS: dict[str, dict] = {
     "paper": {"ae_epochs": 500, "gan_epochs": 1000, "pose_epochs": 1000, "e2e_epochs": 2000, "batch_size": 32,
               "samples_per_epoch": None, "val_samples": None, "rotation_weight": 0.0},
 }
+
+
+def stage_lr(base_lr: float, epoch: int, epochs: int, schedule: str) -> float:
+    """Learning rate of 0-based ``epoch`` of a stage of ``epochs`` epochs starting at ``base_lr``."""
+    if schedule == "constant":
+        return base_lr
+    if schedule == "cosine":
+        return base_lr * 0.5 * (1.0 + math.cos(math.pi * epoch / max(epochs, 1)))
+    raise ValueError(f"lr schedule must be one of {LR_SCHEDULES}, got {schedule!r}")
 
 
 def preset(name: str, **overrides: object) -> TrainConfig:

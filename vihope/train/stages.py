@@ -24,7 +24,7 @@ from vihope.models import ModelConfig
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import TrainConfig
 
-__all__ = ["Stage", "plan_stages", "configure_stage", "train_step"]
+__all__ = ["Stage", "plan_stages", "configure_stage", "train_step", "pose_loss"]
 
 
 @dataclass(frozen=True)
@@ -87,7 +87,7 @@ def configure_stage(model: nn.Module, stage: Stage) -> dict[str, torch.optim.Opt
     return opts
 
 
-def _pose_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], library: ObjectLibrary,
+def pose_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], library: ObjectLibrary,
                tc: TrainConfig, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     """``(weighted total, point-cloud term in metres)``: ``beta * point + rotation_weight * rotation``."""
     oid = batch["object_id"].long()
@@ -128,7 +128,7 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         _step(opts["g"], loss)
         return {"loss": loss.item(), "jaccard": loss.item()}
     if stage == "direct":
-        lp, point = _pose_loss(model(batch), batch, library, tc, generator)
+        lp, point = pose_loss(model(batch), batch, library, tc, generator)
         _step(opts["g"], lp)
         return {"loss": lp.item(), "point": point.item()}
     if stage == "pose":
@@ -136,7 +136,7 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
             enc = model.encode_inputs(batch)
             latent = model.complete(enc["latent_partial"], enc["image_feature"])
         position, quaternion = model.pose(latent, enc)
-        lp, point = _pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+        lp, point = pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
         _step(opts["g"], lp)
         return {"loss": lp.item(), "point": point.item()}
     if stage not in ("gan", "e2e"):
@@ -158,7 +158,7 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         logs.update(d_loss=d_loss.item(), g_adv=g_adv.item(), jaccard=recon.item())
     if stage == "e2e":
         position, quaternion = model.pose(latent, enc)
-        lp, point = _pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+        lp, point = pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
         total = total + lp
         logs["point"] = point.item()
     _step(opts["g"], total)

@@ -32,7 +32,9 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.shards import write_atomic
 from vihope.models import ModelConfig, build_model
 from vihope.train.augment import augment_images
-from vihope.train.config import TrainConfig
+from vihope.train.config import TrainConfig, stage_lr
+from vihope.train.feature_cache import (HeadFeatureCache, cached_pose_step, head_feature_cache, supports_feature_cache,
+                                        validate_cached)
 from vihope.train.head_stats import set_head_input_statistics
 from vihope.train.stages import Stage, configure_stage, plan_stages, train_step
 from vihope.train.validate import validate
@@ -135,7 +137,12 @@ class Trainer:
         state = payload.get("train_state")
         if state is None:
             raise ValueError(f"{path} has no training state; it cannot be resumed")
-        if json.loads(state["identity"]) != json.loads(json.dumps(self._identity())):
+        stored = json.loads(state["identity"])
+        try:   # runs written before a TrainConfig field existed resume with its default
+            stored["train_config"] = TrainConfig.from_dict(stored["train_config"]).to_dict()
+        except (KeyError, TypeError, ValueError):
+            pass
+        if json.loads(json.dumps(stored)) != json.loads(json.dumps(self._identity())):
             raise ValueError(f"{path} was trained with another model/train config or dataset; resume with the same "
                              "arguments, or use a new --out folder")
         self.model.load_state_dict(payload["state_dict"])
@@ -160,7 +167,8 @@ class Trainer:
         reps = math.ceil(want / n)
         return torch.cat([torch.randperm(n, generator=self.generator) for _ in range(reps)])[:want]
 
-    def _run_epoch(self, stage: Stage, opts: dict[str, torch.optim.Optimizer], label: str) -> dict[str, float]:
+    def _run_epoch(self, stage: Stage, opts: dict[str, torch.optim.Optimizer], label: str,
+                   cache: HeadFeatureCache | None = None) -> dict[str, float]:
         tc = self.train_config
         idx = self._epoch_indices()
         bs = tc.batch_size
@@ -169,6 +177,13 @@ class Trainer:
         sums: dict[str, float] = {}
         bar = tqdm(batches, desc=label, disable=not self.progress, leave=False, file=sys.stderr)
         for b in bar:
+            if cache is not None:
+                logs = cached_pose_step(self.model, cache.batch(b), opts["g"], self.train_set.library, tc,
+                                        self.generator)
+                for k, v in logs.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                bar.set_postfix(loss=f"{logs['loss']:.4f}")
+                continue
             batch = self.train_set.batch(b)
             if tc.augment and stage.name in _IMAGE_STAGES:
                 batch["rgb_crop"] = augment_images(batch["rgb_crop"], self.generator, tc.jitter, tc.blur_prob)
@@ -178,6 +193,19 @@ class Trainer:
             bar.set_postfix(loss=f"{logs['loss']:.4f}")
         means = {k: v / max(len(batches), 1) for k, v in sums.items()}
         return {**means, "samples": int(sum(len(b) for b in batches))}
+
+    def _uses_feature_cache(self, stage: Stage) -> bool:
+        return stage.name == "pose" and self.train_config.cache_pose_features and supports_feature_cache(self.model)
+
+    def _feature_caches(self) -> tuple[HeadFeatureCache, HeadFeatureCache | None, dict[str, float]]:
+        """Train and val head-input caches, and the validation shape metrics (frozen in this stage)."""
+        train = head_feature_cache(self.model, self.train_set)
+        if self.val_set is None:
+            return train, None, {}
+        val = head_feature_cache(self.model, self.val_set, max_samples=self.train_config.val_samples)
+        shape = {k: v for k, v in validate(self.model, self.val_set, max_samples=self.train_config.val_samples).items()
+                 if k in ("val_iou", "val_cd")}
+        return train, val, shape
 
     def run(self, resume: bool = False, stop_after: int | None = None) -> dict:
         """Train all stages (continuing from ``checkpoint.pt`` when ``resume``); returns the last log row.
@@ -204,16 +232,25 @@ class Trainer:
             if opt_states is not None and si == start_stage and first > 0:
                 for k, o in opts.items():
                     o.load_state_dict(opt_states[k])
+            caches = self._feature_caches() if self._uses_feature_cache(stage) else None
             for epoch in range(first, stage.epochs):
                 if stop_after is not None and done_here >= stop_after:
                     return self.history[-1] if self.history else {}
                 done_here += 1
                 t0 = time.perf_counter()
                 global_epoch += 1
-                logs = self._run_epoch(stage, opts, f"{stage.name} {epoch + 1}/{stage.epochs}")
-                if self.val_set is not None:
+                lr = stage_lr(stage.lr, epoch, stage.epochs, self.train_config.lr_schedule)
+                for o in opts.values():
+                    for group in o.param_groups:
+                        group["lr"] = lr
+                logs = self._run_epoch(stage, opts, f"{stage.name} {epoch + 1}/{stage.epochs}",
+                                       None if caches is None else caches[0])
+                if caches is not None and caches[1] is not None:
+                    logs.update(validate_cached(self.model, caches[1], self.train_set.library))
+                    logs.update(caches[2])
+                elif self.val_set is not None:
                     logs.update(validate(self.model, self.val_set, max_samples=self.train_config.val_samples))
-                row = {"stage": stage.name, "stage_epoch": epoch + 1, "epoch": global_epoch, "lr": stage.lr,
+                row = {"stage": stage.name, "stage_epoch": epoch + 1, "epoch": global_epoch, "lr": lr,
                        "seconds": round(time.perf_counter() - t0, 3), **logs}
                 self.history.append(row)
                 self._save(si, epoch + 1, opts, stage.name if epoch + 1 == stage.epochs else None)

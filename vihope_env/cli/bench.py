@@ -8,6 +8,11 @@ import sys
 
 
 def _perf(args: argparse.Namespace) -> int:
+    if args.render_breakdown:
+        from vihope_env.bench.render_profile import render_breakdown
+
+        print(json.dumps(render_breakdown(steps=args.steps, repeats=args.repeats), indent=2))
+        return 0
     from vihope_env.bench.perf import run_perf
 
     print(json.dumps(run_perf(args.peer_python, steps=args.steps, repeats=args.repeats), indent=2))
@@ -29,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--peer-python", default=None,
                    help="python with gymnasium-robotics + mujoco<=3.11 for the peer (default: this one)")
+    p.add_argument("--render-breakdown", action="store_true",
+                   help="instead: where a full-observation step's time goes (physics, GL passes, the hand's share)")
     p.set_defaults(func=_perf)
     d = sub.add_parser("drops", help="share of scripted trajectories that drop the object, per object")
     d.add_argument("--seeds", type=int, default=10)

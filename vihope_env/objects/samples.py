@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from vihope_env.objects.spec import ObjectSpec
 
-__all__ = ["ObjectSamples", "object_samples", "N_MODEL_POINTS", "sample_surface"]
+__all__ = ["ObjectSamples", "object_samples", "N_MODEL_POINTS", "sample_surface", "surface_colors"]
 
 N_MODEL_POINTS = 500
 _CACHE: "weakref.WeakKeyDictionary[ObjectSpec, dict[tuple[int, int, int], ObjectSamples]]" = weakref.WeakKeyDictionary()
@@ -96,3 +96,24 @@ def _sample_interior(mesh: trimesh.Trimesh, n: int, rng: np.random.Generator) ->
     else:
         raise RuntimeError("interior sampling did not converge; is the mesh watertight?")
     return np.concatenate(chunks)[:n]
+
+
+def surface_colors(spec: ObjectSpec, points: np.ndarray, samples_per_part: int = 20000, seed: int = 0) -> np.ndarray:
+    """``(N, 3)`` RGB in [0, 1] of object-frame surface ``points``: the colour of the visual part
+    (:attr:`ObjectSpec.visual_parts`) nearest to each point.
+
+    Each part is sampled densely; a point on the outer surface is nearest to samples of the part it
+    lies on (the flat faces where the parts were cut apart lie inside the object and only meet the
+    surface along the part boundaries).
+    """
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {points.shape}")
+    rng = np.random.default_rng(seed)
+    rgb = np.array([c[:3] for _, c in spec.visual_parts], np.float64)
+    if len(spec.visual_parts) == 1:
+        return np.repeat(rgb, len(points), axis=0)
+    parts = [sample_surface(mesh, samples_per_part, rng)[0] for mesh, _ in spec.visual_parts]
+    labels = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
+    _, nearest = cKDTree(np.concatenate(parts)).query(points, workers=-1)
+    return rgb[labels[nearest]]
