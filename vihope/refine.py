@@ -24,6 +24,7 @@ If the cloud is too small, the base estimate is invalid, or the refined fit's RM
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -112,6 +113,12 @@ class RefineConfig:
 def flip_classes(symmetry: Symmetry | None) -> list[np.ndarray]:
     """:data:`FLIPS` grouped into classes the declared symmetry (near-symmetric ones included: they
     are geometric) makes equivalent: a list of ``(k, 4)`` member arrays, the identity's class first."""
+    return [m.copy() for m in _flip_classes(symmetry)]
+
+
+@functools.lru_cache(maxsize=256)
+def _flip_classes(symmetry: Symmetry | None) -> tuple[np.ndarray, ...]:
+    """:func:`flip_classes`, computed once per symmetry (it runs for every refined frame)."""
     classes: list[list[np.ndarray]] = []
     for f in FLIPS:
         for members in classes:
@@ -120,7 +127,10 @@ def flip_classes(symmetry: Symmetry | None) -> list[np.ndarray]:
                 break
         else:
             classes.append([f])
-    return [np.stack(m) for m in classes]
+    out = tuple(np.stack(m) for m in classes)
+    for m in out:
+        m.setflags(write=False)
+    return out
 
 
 def flip_hypotheses(symmetry: Symmetry | None, view_dir: np.ndarray | None = None) -> np.ndarray:
@@ -132,7 +142,7 @@ def flip_hypotheses(symmetry: Symmetry | None, view_dir: np.ndarray | None = Non
     identical poses (a mustard bottle's front or back) carries over. Without ``view_dir``: the first.
     """
     out = []
-    for k, members in enumerate(flip_classes(symmetry)):
+    for k, members in enumerate(_flip_classes(symmetry)):
         if k == 0 or view_dir is None or len(members) == 1:
             out.append(members[0])
             continue
@@ -219,7 +229,7 @@ class ICPRefiner:
         c = self.config
         if not c.appearance or name not in self._colored or symmetry is None or not symmetry.near_symmetric:
             return fit, ""
-        equivalent = flip_classes(symmetry)[0][1:]          # flips the geometry cannot tell from the identity
+        equivalent = _flip_classes(symmetry)[0][1:]         # flips the geometry cannot tell from the identity
         cp, cn, cc = self._colored[name]
         best_cost, _ = appearance_cost(fit.pose, cp, cn, cc, frame)
         if not equivalent.size or not math.isfinite(best_cost):
