@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from vihope.frame import VisuoTactileFrame
-from vihope.geometry import pose_to_matrix, project_points
+from vihope.geometry import camera_facing_pixels
 
 __all__ = ["appearance_cost", "unit_colors"]
 
@@ -44,22 +44,12 @@ def appearance_cost(pose: np.ndarray, points: np.ndarray, normals: np.ndarray, c
     Returns:
         ``(cost in [0, 2] or nan, number of seen points)``.
     """
-    t = pose_to_matrix(np.asarray(pose, np.float64))
-    pts = points @ t[:3, :3].T + t[:3, 3]
-    nrm = normals @ t[:3, :3].T
-    front = (np.einsum("ij,ij->i", nrm, pts) < 0.0) & (pts[:, 2] > 1e-6)
-    if np.count_nonzero(front) < min_points:
-        return float("nan"), int(np.count_nonzero(front))
-    pts, cols = pts[front], colors[front]
-    uv = np.rint(project_points(pts, frame.K)).astype(np.int64)
-    h, w = frame.depth.shape
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    u, v, z, cols = uv[inside, 0], uv[inside, 1], pts[inside, 2], cols[inside]
+    index, u, v, z = camera_facing_pixels(pose, points, normals, frame.K, frame.depth.shape)
     d = frame.depth[v, u]
     seen = (frame.mask[v, u] > 0) & (np.abs(d - z) <= depth_tolerance)
     n = int(np.count_nonzero(seen))
     if n < min_points:
         return float("nan"), n
     observed = unit_colors(frame.rgb[v[seen], u[seen]].astype(np.float64))
-    expected = unit_colors(cols[seen])
+    expected = unit_colors(colors[index[seen]])
     return float(np.linalg.norm(observed - expected, axis=1).mean()), n

@@ -28,6 +28,7 @@ __all__ = [
     "matrix_to_pose",
     "transform_points",
     "project_points",
+    "camera_facing_pixels",
     "backproject_depth",
 ]
 
@@ -196,6 +197,26 @@ def project_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     uvw = points @ np.asarray(K, dtype=np.float64).T
     return uvw[:, :2] / uvw[:, 2:3]
+
+
+def camera_facing_pixels(pose: np.ndarray, points: np.ndarray, normals: np.ndarray, K: np.ndarray,
+                         image_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The object-frame surface samples that face the camera at ``pose`` (7,) and project inside an
+    image of ``image_shape`` (H, W), with their pixels (rounded) and depths.
+
+    Args:
+        points, normals: ``(M, 3)`` object-frame samples (m) and their outward normals.
+    Returns:
+        ``(index (N,) int64 into points, u (N,) int64, v (N,) int64, z (N,) float64 m)``.
+    """
+    t = pose_to_matrix(np.asarray(pose, np.float64))
+    pts = points @ t[:3, :3].T + t[:3, 3]
+    nrm = normals @ t[:3, :3].T
+    index = np.flatnonzero((np.einsum("ij,ij->i", nrm, pts) < 0.0) & (pts[:, 2] > 1e-6))
+    uv = np.rint(project_points(pts[index], K)).astype(np.int64)
+    h, w = image_shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    return index[inside], uv[inside, 0], uv[inside, 1], pts[index[inside], 2]
 
 
 def backproject_depth(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from vihope.frame import PoseEstimate, VisuoTactileFrame
-from vihope.geometry import (backproject_depth, matrix_to_quat, pose_to_matrix, project_points,
+from vihope.geometry import (backproject_depth, camera_facing_pixels, matrix_to_quat, pose_to_matrix,
                              quat_from_rotvec, quat_to_matrix)
 
 __all__ = ["ICPConfig", "ICPTracker", "ICPResult", "icp_point_to_plane", "best_hypothesis", "free_space_violation",
@@ -240,19 +240,9 @@ def free_space_violation(pose: np.ndarray, model_points: np.ndarray, model_norma
     when its pixel is off the object mask and shows no return or something behind the point (by more
     than ``margin`` m); occluders in front of it (a finger) do not count. 0.0 when no point projects.
     """
-    t = pose_to_matrix(pose)
-    pts = model_points @ t[:3, :3].T + t[:3, 3]
-    nrm = model_normals @ t[:3, :3].T
-    front = (np.einsum("ij,ij->i", nrm, pts) < 0.0) & (pts[:, 2] > 1e-6)
-    if not np.any(front):
+    _, u, v, z = camera_facing_pixels(pose, model_points, model_normals, frame.K, frame.depth.shape)
+    if not len(u):
         return 0.0
-    pts = pts[front]
-    uv = np.rint(project_points(pts, frame.K)).astype(np.int64)
-    h, w = frame.depth.shape
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    if not np.any(inside):
-        return 0.0
-    u, v, z = uv[inside, 0], uv[inside, 1], pts[inside, 2]
     d = frame.depth[v, u]
     violated = (frame.mask[v, u] == 0) & ((d <= 0) | (d > z + margin))
     return float(violated.mean())

@@ -266,10 +266,9 @@ class ICPRefiner:
         best = best_hypothesis(_subsample(cloud, c.hypothesis_points), tree, pts, nrm, inits, c.hypothesis_iterations,
                                c.hypothesis_distance, frame, c.free_space_weight)
         final = icp_point_to_plane(cloud, tree, pts, nrm, best.pose, c.iterations, c.distance)
-        ms = est.latency_ms + (time.perf_counter() - start) * 1e3
         if not (final.rms <= c.max_rms and np.all(np.isfinite(final.pose))):
             self.last_status = f"rejected: RMS {final.rms * 1e3:.1f} mm > max_rms {c.max_rms * 1e3:.1f} mm"
-            return dataclasses.replace(est, latency_ms=ms)
+            return dataclasses.replace(est, latency_ms=est.latency_ms + (time.perf_counter() - start) * 1e3)
         final, note = self._appearance_choice(name, frame, cloud, final)
         ms = est.latency_ms + (time.perf_counter() - start) * 1e3
         self.last_status = "refined" + note

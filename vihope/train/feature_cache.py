@@ -27,7 +27,7 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.library import ObjectLibrary
 from vihope.train.config import TrainConfig
 from vihope.train.stages import pose_loss
-from vihope.train.validate import score_predictions
+from vihope.train.validate import mean_scores, score_predictions
 
 __all__ = ["HeadFeatureCache", "supports_feature_cache", "head_feature_cache", "cached_pose_step",
            "validate_cached"]
@@ -121,9 +121,5 @@ def validate_cached(model: nn.Module, cache: HeadFeatureCache, library: ObjectLi
         model.heads.train(was_training)
     pred = {"pose_true": cache.pose.double().numpy(), "pose_est": torch.cat(est).numpy(),
             "object_id": cache.object_id.numpy()}
-    scores = score_predictions(pred, library.model_points.numpy(), model.config.voxel.extent, library.symmetries)
-    out = {}
-    for k, v in scores.items():
-        finite = v[np.isfinite(v)]
-        out[f"val_{k}"] = float(finite.mean()) if finite.size else float("nan")
-    return out
+    return mean_scores(score_predictions(pred, library.model_points.numpy(), model.config.voxel.extent,
+                                         library.symmetries))

@@ -180,14 +180,11 @@ class Trainer:
             if cache is not None:
                 logs = cached_pose_step(self.model, cache.batch(b), opts["g"], self.train_set.library, tc,
                                         self.generator)
-                for k, v in logs.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                bar.set_postfix(loss=f"{logs['loss']:.4f}")
-                continue
-            batch = self.train_set.batch(b)
-            if tc.augment and stage.name in _IMAGE_STAGES:
-                batch["rgb_crop"] = augment_images(batch["rgb_crop"], self.generator, tc.jitter, tc.blur_prob)
-            logs = train_step(self.model, stage.name, batch, opts, self.train_set.library, tc, self.generator)
+            else:
+                batch = self.train_set.batch(b)
+                if tc.augment and stage.name in _IMAGE_STAGES:
+                    batch["rgb_crop"] = augment_images(batch["rgb_crop"], self.generator, tc.jitter, tc.blur_prob)
+                logs = train_step(self.model, stage.name, batch, opts, self.train_set.library, tc, self.generator)
             for k, v in logs.items():
                 sums[k] = sums.get(k, 0.0) + v
             bar.set_postfix(loss=f"{logs['loss']:.4f}")

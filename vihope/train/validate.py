@@ -17,7 +17,7 @@ from vihope.metrics import (add, add_s, angular_error_deg, angular_error_sym_deg
                             voxel_iou)
 from vihope.symmetry import Symmetry
 
-__all__ = ["predict_dataset", "score_predictions", "validate"]
+__all__ = ["predict_dataset", "score_predictions", "validate", "mean_scores"]
 
 
 @torch.no_grad()
@@ -97,6 +97,11 @@ def validate(model: nn.Module, dataset: VisuoTactileDataset, batch_size: int = 6
     pred = predict_dataset(model, dataset, batch_size, max_samples)
     scores = score_predictions(pred, dataset.library.model_points.numpy(), model.config.voxel.extent,
                                dataset.library.symmetries)
+    return mean_scores(scores)
+
+
+def mean_scores(scores: dict[str, np.ndarray]) -> dict[str, float]:
+    """``val_``-prefixed means of per-sample metrics (non-finite values left out; nan when none is finite)."""
     result = {}
     for k, v in scores.items():
         finite = v[np.isfinite(v)]
