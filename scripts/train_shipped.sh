@@ -3,7 +3,8 @@
 # that made assets/; see assets/checkpoints/MODEL_CARD.md for times and metrics).
 # 1. the shape-completion stages of ViHOPE (autoencoder, cGAN) in their own run, leaving the stage
 #    snapshots stage_ae.pt / stage_gan.pt; 2. ViHOPE's pose stage (on cached frozen head inputs,
-#    120 x 6,144 samples) + end-to-end stage, cosine learning rates, warm-started from
+#    120 x 6,144 samples) + end-to-end stage + refit stage (fresh pose heads on the end-to-end
+#    features, 120 x 6,144 cached samples), cosine learning rates, warm-started from
 #    stage_gan.pt, and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
 #    the cGAN; the others: the autoencoder), so only the switched part differs; 3. the baselines.
 set -euo pipefail
@@ -14,7 +15,7 @@ DATA=data/vihope_default
 R=runs
 C=$R/vihope_completion
 vihope-data generate --out "$DATA" --workers 2 --seed 0
-common=(--data "$DATA" --preset default --pose-epochs 120 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress)
+common=(--data "$DATA" --preset default --pose-epochs 120 --e2e-epochs 10 --refit-epochs 120 --lr-schedule cosine --threads 1 --no-progress)
 vihope-train --data "$DATA" --preset default --pose-epochs 0 --e2e-epochs 0 --threads 1 --no-progress --out $C
 vihope-train "${common[@]}" --out $R/vihope_default --ae-epochs 0 --gan-epochs 0 \
              --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
@@ -33,4 +34,4 @@ vihope-train --data "$DATA" --preset default --pose-epochs 6 --e2e-epochs 4 --th
 vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --threads 1 --no-progress \
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
-vihope-bench tune-filter --suite quick --out assets/filter/pose_filter_tuned.json
+vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json

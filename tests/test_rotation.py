@@ -61,3 +61,31 @@ def test_pose_head_standardisation_and_old_checkpoints():
         heads.set_input_statistics(feats[:1])
     with pytest.raises(ValueError, match="columns must be a range"):
         heads.set_input_statistics(feats, columns=(4, 9))
+
+
+def test_pose_heads_reset_parameters_is_seeded_and_keeps_global_rng():
+    heads = PoseHeads(6, (16,), "6d")
+    heads.set_input_statistics(torch.randn(32, 6, generator=torch.Generator().manual_seed(1)) * 3 + 1)
+    torch.manual_seed(123)
+    before = torch.random.get_rng_state()
+    heads.reset_parameters(seed=7)
+    assert torch.equal(torch.random.get_rng_state(), before)               # global RNG untouched
+    first = {k: v.clone() for k, v in heads.state_dict().items()}
+    assert torch.equal(first["input_mean"], torch.zeros(6)) and torch.equal(first["input_std"], torch.ones(6))
+    heads.reset_parameters(seed=7)
+    assert all(torch.equal(first[k], v) for k, v in heads.state_dict().items())
+    heads.reset_parameters(seed=8)
+    assert not torch.equal(first["rotation.0.weight"], heads.state_dict()["rotation.0.weight"])
+    position, quaternion = heads(torch.zeros(2, 6), torch.ones(2, 3), torch.full((2,), 0.05))
+    torch.testing.assert_close(quaternion[:, 0].abs(), torch.ones(2), atol=0.3, rtol=0)  # near the identity again
+    assert torch.all((position - 1.0).abs() < 0.05)                                       # small residual
+
+
+def test_input_statistics_floor_never_amplifies_a_narrow_column():
+    heads = PoseHeads(4, (8,), "6d")
+    feats = torch.randn(256, 4, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.002, 0.02, 1.0, 3.0])
+    heads.set_input_statistics(feats, min_std=torch.tensor([0.1, 0.0, 0.1, 0.1]))
+    spread = feats.std(dim=0)
+    torch.testing.assert_close(heads.input_std, torch.stack([torch.tensor(0.1), spread[1], spread[2], spread[3]]))
+    with pytest.raises(ValueError, match=r"min_std must be \(4,\)"):
+        heads.set_input_statistics(feats, min_std=torch.zeros(3))

@@ -1,6 +1,7 @@
 """Training: stage plans, frozen modules, a tiny run that lowers the losses, logs, checkpoints, resume, CLI."""
 
 import csv
+import dataclasses
 import json
 
 import pytest
@@ -11,8 +12,10 @@ from vihope.cli.train import main as train_main
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.synthetic import make_synthetic_dataset
 from vihope.models import ModelConfig, build_model
+from vihope.models.pose_heads import MIN_FEATURE_STD
 from vihope.train import TrainConfig, Trainer, plan_stages, preset
 from vihope.train.stages import Stage, configure_stage, train_step
+from vihope.train.feature_cache import head_feature_cache
 
 TINY = TrainConfig(ae_epochs=4, gan_epochs=1, pose_epochs=4, e2e_epochs=1, batch_size=16, samples_per_epoch=96,
                    val_samples=16)
@@ -37,6 +40,10 @@ def test_stage_plans():
     assert [s.name for s in plan_stages(ModelConfig(), tc)] == ["ae", "gan", "pose", "e2e"]
     assert [s.name for s in plan_stages(ModelConfig(no_shape_completion=True), tc)] == ["ae", "pose", "e2e"]
     assert [s.name for s in plan_stages(ModelConfig(kind="vita"), tc)] == ["direct"]
+    default = preset("default")
+    assert [s.name for s in plan_stages(ModelConfig(), default)] == ["ae", "gan", "pose", "e2e", "refit"]
+    assert [s.name for s in plan_stages(ModelConfig(kind="vita"), default)] == ["direct"]
+    assert plan_stages(ModelConfig(), default)[-1].lr == default.lr_pose
     assert [s.name for s in plan_stages(ModelConfig(kind="voxel_cnn"), tc)] == ["completion"]
     lrs = {s.name: s.lr for s in plan_stages(ModelConfig(), TrainConfig())}
     assert lrs == {"ae": 1e-3, "gan": 5e-4, "pose": 1e-3, "e2e": 5e-5}
@@ -175,7 +182,7 @@ def test_pose_heads_standardise_the_metric_inputs(trained, root):
     assert hi - lo == 4
     assert torch.all(heads.input_std[lo:hi] < 0.5) and torch.all(heads.input_std[lo:hi] > 0)
     others = torch.cat([heads.input_std[:lo], heads.input_std[hi:]])
-    assert torch.equal(others, torch.ones_like(others))          # learned features are not rescaled
+    assert torch.equal(others, torch.ones_like(others))    # the pose stage leaves learned features alone
     from vihope.checkpoint import load_model
     loaded, _, _, _ = load_model(out / "model.pt")
     assert torch.equal(loaded.heads.input_mean, heads.input_mean)
@@ -188,3 +195,96 @@ def test_pose_heads_standardise_the_metric_inputs(trained, root):
     assert torch.equal(plain.model.heads.input_std, torch.ones_like(plain.model.heads.input_std))
     with pytest.raises(ValueError, match="standardize_head_inputs must be a bool"):
         TrainConfig(standardize_head_inputs=1)
+    with pytest.raises(ValueError, match="standardize_frozen_features must be a bool"):
+        TrainConfig(standardize_frozen_features="yes")
+
+
+def test_cli_sets_stage_learning_rates_and_head_standardisation(root, tmp_path):
+    out = tmp_path / "r"
+    rc = train_main(["--data", str(root), "--out", str(out), "--preset", "tiny", "--ae-epochs", "1",
+                     "--gan-epochs", "1", "--pose-epochs", "1", "--e2e-epochs", "1", "--refit-epochs", "1",
+                     "--samples-per-epoch", "16", "--lr-pose", "3e-4", "--lr-e2e", "2e-4",
+                     "--no-frozen-feature-standardization", "--no-progress"])
+    assert rc == 0
+    with open(out / "metrics.csv") as f:
+        lrs = {row["stage"]: float(row["lr"]) for row in csv.DictReader(f)}
+    assert lrs["pose"] == pytest.approx(3e-4) and lrs["e2e"] == pytest.approx(2e-4) and lrs["ae"] == pytest.approx(1e-3)
+    assert lrs["refit"] == pytest.approx(3e-4)                    # the refit stage runs at the pose stage's rate
+    from vihope.checkpoint import load_model
+    model, _, _, _ = load_model(out / "model.pt")
+    lo, hi = model.head_geometry_columns
+    std = model.heads.input_std
+    assert torch.equal(torch.cat([std[:lo], std[hi:]]), torch.ones(std.shape[0] - (hi - lo)))
+
+
+def test_refit_stage_trains_fresh_heads_on_the_final_frozen_features(trained, root, tmp_path):
+    out, _ = trained
+    tc = TrainConfig(**{**TINY.to_dict(), "ae_epochs": 0, "gan_epochs": 0, "pose_epochs": 0, "e2e_epochs": 0,
+                        "refit_epochs": 3})
+    refit = Trainer(ModelConfig(), tc, root, tmp_path / "refit", progress=False, threads=1,
+                    init_from=out / "stage_e2e.pt")
+    start = {k: v.clone() for k, v in refit.model.state_dict().items()}
+    refit.run()
+    assert [r["stage"] for r in refit.history] == ["refit"] * 3 and (tmp_path / "refit" / "stage_refit.pt").exists()
+    assert "val_angular_sym_deg" in refit.history[-1] and "val_iou" in refit.history[-1]
+    after = refit.model.state_dict()
+    for k, v in after.items():
+        if k.startswith("heads."):
+            continue
+        assert torch.equal(v, start[k]), k                            # everything but the heads is frozen
+    assert not torch.equal(after["heads.rotation.0.weight"], start["heads.rotation.0.weight"])
+    # the heads restart from the seeded fresh draw, not from the end-to-end heads
+    fresh = Trainer(ModelConfig(), tc, root, tmp_path / "fresh", progress=False, init_from=out / "stage_e2e.pt")
+    fresh.model.heads.reset_parameters(seed=tc.seed + 1)
+    assert not torch.equal(fresh.model.heads.rotation[0].weight, start["heads.rotation.0.weight"])
+    # and read z-scored frozen features, every column: the statistics are those of the end-to-end
+    # network (all samples measured), a learned column never divided by less than MIN_FEATURE_STD
+    ds = VisuoTactileDataset(root, "train")
+    assert len(ds) <= 4096
+    feats = head_feature_cache(fresh.model, ds).features
+    heads = refit.model.heads
+    lo, hi = refit.model.head_geometry_columns
+    spread = feats.std(dim=0)
+    varying = spread > 1e-3
+    z = (feats - heads.input_mean) / heads.input_std
+    assert varying.sum() > 100
+    assert torch.allclose(z[:, varying].mean(dim=0), torch.zeros(int(varying.sum())), atol=1e-3)
+    wide = spread >= MIN_FEATURE_STD
+    wide[lo:hi] = True                               # mu^p, sigma^p are always scaled to unit spread
+    assert torch.allclose(z[:, wide].std(dim=0), torch.ones(int(wide.sum())), atol=1e-2)
+    narrow = varying & ~wide
+    assert torch.allclose(heads.input_std[narrow], torch.full((int(narrow.sum()),), MIN_FEATURE_STD))
+    metric_only = dataclasses.replace(tc, standardize_frozen_features=False, refit_epochs=1)
+    metric = Trainer(ModelConfig(), metric_only, root, tmp_path / "metric", progress=False,
+                     init_from=out / "stage_e2e.pt")
+    metric.run()
+    std = metric.model.heads.input_std
+    assert torch.equal(torch.cat([std[:lo], std[hi:]]), torch.ones(std.shape[0] - (hi - lo)))
+
+
+def test_resume_in_the_refit_stage_matches_uninterrupted_run(root, tmp_path):
+    tc = TrainConfig(ae_epochs=0, gan_epochs=0, pose_epochs=1, e2e_epochs=1, refit_epochs=2, batch_size=8,
+                     samples_per_epoch=16, val_samples=8)
+    full = Trainer(ModelConfig(), tc, root, tmp_path / "full", progress=False)
+    full.run()
+    part = Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False)
+    part.run(stop_after=3)                                 # "killed" after the first refit epoch
+    resumed = Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False)
+    resumed.run(resume=True)
+    assert [r["stage"] for r in resumed.history] == ["pose", "e2e", "refit", "refit"]
+    for (k, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b), k
+    # a finished run without the refit stage, extended by it on resume: the same weights again
+    short = dataclasses.replace(tc, refit_epochs=0)
+    Trainer(ModelConfig(), short, root, tmp_path / "ext", progress=False).run()
+    extended = Trainer(ModelConfig(), tc, root, tmp_path / "ext", progress=False)
+    extended.run(resume=True)
+    assert [r["stage"] for r in extended.history] == ["pose", "e2e", "refit", "refit"]
+    for (k, a), b in zip(full.model.state_dict().items(), extended.model.state_dict().values()):
+        assert torch.equal(a, b), k
+    longer_e2e = dataclasses.replace(tc, e2e_epochs=2, refit_epochs=3)    # the e2e stage had started
+    with pytest.raises(ValueError, match="only stages that have not started"):
+        Trainer(ModelConfig(), longer_e2e, root, tmp_path / "ext", progress=False).run(resume=True)
+    with pytest.raises(ValueError, match="another model/train config"):
+        Trainer(ModelConfig(), dataclasses.replace(tc, refit_epochs=3, lr_pose=1e-4), root, tmp_path / "ext",
+                progress=False).run(resume=True)

@@ -39,14 +39,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", default=None, help="comma-separated object names to train on (held-out split)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out after its last complete epoch")
     p.add_argument("--seed", type=int, default=None, help="training seed (default: the preset's, 0)")
-    for stage in ("ae", "gan", "pose", "e2e"):
+    for stage in ("ae", "gan", "pose", "e2e", "refit"):
         p.add_argument(f"--{stage}-epochs", type=int, default=None, help=f"override the {stage} stage's epochs")
     p.add_argument("--rotation-weight", type=float, default=None,
                    help="weight of the auxiliary symmetric rotation loss (default: the preset's; paper: 0)")
     p.add_argument("--no-head-standardization", action="store_true",
                    help="do not z-score the pose heads' metric inputs (mu^p, sigma^p) at the start of the pose stage")
+    p.add_argument("--no-frozen-feature-standardization", action="store_true",
+                   help="in ViHOPE's refit stage z-score only mu^p, sigma^p, not the frozen latents and image feature")
     p.add_argument("--no-feature-cache", action="store_true",
                    help="run the pose stage on the full network each step instead of on cached frozen head inputs")
+    for stage in ("ae", "gan", "pose", "e2e"):
+        p.add_argument(f"--lr-{stage}", type=float, default=None,
+                       help=f"Adam learning rate of the {stage} stage (default: the preset's)")
     p.add_argument("--lr-schedule", default=None, choices=LR_SCHEDULES,
                    help="per-stage learning-rate schedule (default: the preset's, constant)")
     p.add_argument("--batch-size", type=int, default=None)
@@ -67,12 +72,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     overrides = {k: v for k, v in {"ae_epochs": args.ae_epochs, "gan_epochs": args.gan_epochs,
                                    "pose_epochs": args.pose_epochs, "e2e_epochs": args.e2e_epochs,
+                                   "refit_epochs": args.refit_epochs,
                                    "batch_size": args.batch_size, "samples_per_epoch": args.samples_per_epoch,
                                    "seed": args.seed, "rotation_weight": args.rotation_weight,
-                                   "lr_schedule": args.lr_schedule}.items()
+                                   "lr_schedule": args.lr_schedule, "lr_ae": args.lr_ae, "lr_gan": args.lr_gan,
+                                   "lr_pose": args.lr_pose, "lr_e2e": args.lr_e2e}.items()
                  if v is not None}
     if args.no_head_standardization:
         overrides["standardize_head_inputs"] = False
+    if args.no_frozen_feature_standardization:
+        overrides["standardize_frozen_features"] = False
     if args.no_feature_cache:
         overrides["cache_pose_features"] = False
     try:

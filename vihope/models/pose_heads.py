@@ -15,9 +15,14 @@ Input standardisation: the learned parts of the heads' input (latents, image fea
 1, but ``mu^p`` (metres, a spread of ~2 cm about ~0.4 m) and ``sigma^p`` (a few cm) are not.
 ``input_mean`` / ``input_std`` (buffers, saved with the weights) z-score chosen columns before the
 MLPs; the trainer sets them for the ``mu^p, sigma^p`` columns at the start of the first pose stage
-(:meth:`PoseHeads.set_input_statistics`). Learned features are left alone: their statistics at that
-point can be those of an untrained network (No-Shape-Completion's image encoder, the baselines), and
-dividing by their tiny spread would amplify every later change. The buffers default to the identity,
+(:meth:`PoseHeads.set_input_statistics`). In ViHOPE's ``refit`` stage (fresh heads on the trained,
+frozen network) the learned features are z-scored too (``TrainConfig.standardize_frozen_features``;
+the image features have means of about 1.4), never dividing a column by less than
+``MIN_FEATURE_STD`` (0.1), so a near-constant column is not amplified. In the ``pose`` stage and
+the baselines' ``direct`` stage the learned features can be an untrained network's output
+(No-Shape-Completion's image encoder, about 0.003 wide before the end-to-end stage trains it; the
+baselines' encoders), and rescaling them would amplify every later change, so only the metric
+columns are z-scored there. The buffers default to the identity,
 which is also what checkpoints written before they existed load with.
 """
 
@@ -28,9 +33,12 @@ from torch import nn
 
 from vihope.models.rotation import matrix_to_quat_torch, normalize_quat_torch, rotation_6d_to_matrix
 
-__all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS"]
+__all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS", "MIN_FEATURE_STD"]
 
 ROTATION_REPRESENTATIONS = ("6d", "quaternion")
+
+#: Floor of a learned feature column's std when the heads' inputs are z-scored (see the module docstring).
+MIN_FEATURE_STD = 0.1
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
@@ -56,26 +64,49 @@ class PoseHeads(nn.Module):
         self.register_buffer("input_std", torch.ones(in_dim))
         self.representation = rotation_representation
         self.translation = mlp(in_dim, hidden, 3)
-        identity = [1.0, 0.0, 0.0, 0.0] if rotation_representation == "quaternion" else [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
-        self.rotation = mlp(in_dim, hidden, len(identity))
-        with torch.no_grad():  # start at the identity rotation and zero residual
-            self.rotation[-1].bias.copy_(torch.tensor(identity))
-            self.translation[-1].weight.mul_(0.1)
-            self.translation[-1].bias.zero_()
+        self.rotation = mlp(in_dim, hidden, 4 if rotation_representation == "quaternion" else 6)
+        self._init_outputs()
 
-    def set_input_statistics(self, features: torch.Tensor, columns: tuple[int, int] | None = None) -> None:
+    @torch.no_grad()
+    def _init_outputs(self) -> None:
+        """Start at the identity rotation and a zero translation residual."""
+        identity = [1.0, 0.0, 0.0, 0.0] if self.representation == "quaternion" else [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        self.rotation[-1].bias.copy_(torch.tensor(identity))
+        self.translation[-1].weight.mul_(0.1)
+        self.translation[-1].bias.zero_()
+
+    @torch.no_grad()
+    def reset_parameters(self, seed: int) -> None:
+        """Re-draw every weight from ``seed`` as at construction and reset the input statistics to the
+        identity (the ``refit`` stage's fresh heads); the global torch RNG state is restored."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seed))
+            for layer in (*self.translation, *self.rotation):
+                if isinstance(layer, nn.Linear):
+                    layer.reset_parameters()
+        self._init_outputs()
+        self.input_mean.zero_()
+        self.input_std.fill_(1.0)
+
+    def set_input_statistics(self, features: torch.Tensor, columns: tuple[int, int] | None = None,
+                             min_std: torch.Tensor | None = None) -> None:
         """Set ``input_mean`` / ``input_std`` from ``(N >= 2, D)`` features, for the columns
         ``[start, stop)`` only (None = all); the other columns keep mean 0, std 1, and so does a
-        constant column."""
+        constant column. ``min_std`` ``(D,)``: a per-column floor of the std (a column is never
+        divided by less), None = no floor."""
         if features.ndim != 2 or features.shape[1] != self.in_dim or features.shape[0] < 2:
             raise ValueError(f"set_input_statistics expects (N >= 2, {self.in_dim}) features, "
                              f"got {tuple(features.shape)}")
         lo, hi = (0, self.in_dim) if columns is None else (int(columns[0]), int(columns[1]))
         if not 0 <= lo < hi <= self.in_dim:
             raise ValueError(f"columns must be a range [start, stop) within [0, {self.in_dim}], got {columns}")
+        if min_std is not None and tuple(min_std.shape) != (self.in_dim,):
+            raise ValueError(f"min_std must be ({self.in_dim},), got {tuple(min_std.shape)}")
         features = features.detach().double()[:, lo:hi]
         mean, std = features.mean(dim=0), features.std(dim=0)
         std = torch.where(std < 1e-6, torch.ones_like(std), std.clamp_min(1e-4))
+        if min_std is not None:
+            std = torch.maximum(std, min_std.detach().double()[lo:hi])
         self.input_mean.zero_()
         self.input_std.fill_(1.0)
         self.input_mean[lo:hi] = mean.to(self.input_mean.dtype)

@@ -7,6 +7,12 @@ with E/D frozen, 5e-4, 1000; (iii) pose heads with completion frozen, 1e-3, 1000
 symmetric rotation loss at weight 30: on this budget the point-cloud loss alone leaves rotation at
 chance level), ``tiny`` (smoke tests).
 
+A fifth ViHOPE stage, not in the paper, ``refit`` (``refit_epochs``, lr ``lr_pose``, 0 = off; the
+``default`` preset runs it): after the end-to-end stage, the pose heads are re-initialised and
+trained alone on the final frozen features. The end-to-end stage changes the generator and the
+image encoder, but at its learning rate (5e-5) and on a CPU budget of epochs the heads cannot follow;
+fresh heads on those features read the rotation much better (see the model card).
+
 Baselines: ``vita``/``densefusion`` train in one "direct" stage (lr ``lr_pose``, epochs
 ``pose_epochs + e2e_epochs``); ``voxel_cnn`` in one "completion" stage (lr ``lr_ae``, epochs
 ``ae_epochs + gan_epochs``).
@@ -39,6 +45,8 @@ class TrainConfig:
 
     Attributes:
         ae_epochs, gan_epochs, pose_epochs, e2e_epochs: epochs of the four stages (0 skips one).
+        refit_epochs: epochs of the ``refit`` stage after them (fresh pose heads on the final
+            frozen features, lr ``lr_pose``; ViHOPE and its ablations only; 0 = off).
         lr_ae, lr_gan, lr_pose, lr_e2e: Adam learning rates of the stages.
         alpha: reconstruction (Jaccard) weight; beta: point-cloud loss weight (loss in metres).
         rotation_weight: weight of the auxiliary symmetric rotation loss
@@ -54,6 +62,10 @@ class TrainConfig:
         blur_prob: probability of blurring an image.
         standardize_head_inputs: at the start of the ``pose`` (``direct``) stage, z-score the pose
             heads' metric inputs ``mu^p, sigma^p`` with training-set statistics (:mod:`vihope.train.head_stats`).
+        standardize_frozen_features: in the ``refit`` stage, where every module has been trained
+            and is frozen, z-score the latents and the image feature too (every head input; with
+            ``standardize_head_inputs``). The ``pose`` and ``direct`` stages keep the metric
+            columns only (see :mod:`vihope.train.head_stats`). Not in the paper.
         cache_pose_features: in ViHOPE's ``pose`` stage (heads only, the rest frozen), compute the
             heads' inputs once per split and train on them (:mod:`vihope.train.feature_cache`; about
             2.5x cheaper per sample; no image augmentation in that stage).
@@ -67,6 +79,7 @@ class TrainConfig:
     gan_epochs: int = 6
     pose_epochs: int = 6
     e2e_epochs: int = 6
+    refit_epochs: int = 0
     lr_ae: float = 1e-3
     lr_gan: float = 5e-4
     lr_pose: float = 1e-3
@@ -82,13 +95,14 @@ class TrainConfig:
     jitter: float = 0.3
     blur_prob: float = 0.3
     standardize_head_inputs: bool = True
+    standardize_frozen_features: bool = True
     cache_pose_features: bool = True
     lr_schedule: str = "constant"
     seed: int = 0
     max_target_points: int | None = None
 
     def __post_init__(self) -> None:
-        for name in ("ae_epochs", "gan_epochs", "pose_epochs", "e2e_epochs"):
+        for name in ("ae_epochs", "gan_epochs", "pose_epochs", "e2e_epochs", "refit_epochs"):
             _int_in(name, getattr(self, name), 0, 100_000)
         for name in ("lr_ae", "lr_gan", "lr_pose", "lr_e2e"):
             _float_in(name, getattr(self, name), 1e-9, 1.0)
@@ -103,7 +117,7 @@ class TrainConfig:
         _int_in("loss_points", self.loss_points, 1, 100_000)
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
-        for name in ("augment", "standardize_head_inputs", "cache_pose_features"):
+        for name in ("augment", "standardize_head_inputs", "standardize_frozen_features", "cache_pose_features"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TrainConfig.{name} must be a bool, got {getattr(self, name)!r}")
         _float_in("jitter", self.jitter, 0.0, 0.99)
@@ -129,7 +143,7 @@ class TrainConfig:
 PRESETS: dict[str, dict] = {
     "tiny": {"ae_epochs": 2, "gan_epochs": 2, "pose_epochs": 2, "e2e_epochs": 2, "batch_size": 16,
              "samples_per_epoch": 64, "val_samples": 32},
-    "default": {"ae_epochs": 6, "gan_epochs": 6, "pose_epochs": 8, "e2e_epochs": 8, "batch_size": 32,
+    "default": {"ae_epochs": 6, "gan_epochs": 6, "pose_epochs": 8, "e2e_epochs": 8, "refit_epochs": 8, "batch_size": 32,
                 "samples_per_epoch": 6144, "val_samples": 1024, "rotation_weight": 30.0},
     "paper": {"ae_epochs": 500, "gan_epochs": 1000, "pose_epochs": 1000, "e2e_epochs": 2000, "batch_size": 32,
               "samples_per_epoch": None, "val_samples": None, "rotation_weight": 0.0},

@@ -43,7 +43,8 @@ def plan_stages(model_config: ModelConfig, tc: TrainConfig) -> list[Stage]:
         stages = [Stage("ae", tc.ae_epochs, tc.lr_ae)]
         if not model_config.no_shape_completion:
             stages.append(Stage("gan", tc.gan_epochs, tc.lr_gan))
-        stages += [Stage("pose", tc.pose_epochs, tc.lr_pose), Stage("e2e", tc.e2e_epochs, tc.lr_e2e)]
+        stages += [Stage("pose", tc.pose_epochs, tc.lr_pose), Stage("e2e", tc.e2e_epochs, tc.lr_e2e),
+                   Stage("refit", tc.refit_epochs, tc.lr_pose)]
     elif kind in ("vita", "densefusion"):
         stages = [Stage("direct", tc.pose_epochs + tc.e2e_epochs, tc.lr_pose)]
     elif kind == "voxel_cnn":
@@ -62,7 +63,7 @@ def _trainable(model: nn.Module, stage: str) -> tuple[list[nn.Module], list[nn.M
         return [model.encoder, model.decoder], []
     if stage == "gan":
         return [model.generator, model.image_encoder], [model.discriminator]
-    if stage == "pose":
+    if stage in ("pose", "refit"):
         return [model.heads], []
     if stage == "e2e":
         g = [model.generator, model.image_encoder, model.heads] if adversarial else [model.image_encoder, model.heads]
@@ -131,7 +132,7 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         lp, point = pose_loss(model(batch), batch, library, tc, generator)
         _step(opts["g"], lp)
         return {"loss": lp.item(), "point": point.item()}
-    if stage == "pose":
+    if stage in ("pose", "refit"):
         with torch.no_grad():
             enc = model.encode_inputs(batch)
             latent = model.complete(enc["latent_partial"], enc["image_feature"])

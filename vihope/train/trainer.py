@@ -44,7 +44,8 @@ __all__ = ["Trainer", "CSV_COLUMNS"]
 
 CSV_COLUMNS = ("stage", "stage_epoch", "epoch", "lr", "seconds", "samples", "loss", "jaccard", "d_loss", "g_adv",
                "point", "val_position_cm", "val_angular_deg", "val_angular_sym_deg", "val_add_cm", "val_add_s_cm", "val_iou", "val_cd")
-_IMAGE_STAGES = ("gan", "pose", "e2e", "direct")
+_IMAGE_STAGES = ("gan", "pose", "e2e", "refit", "direct")
+_HEAD_STAGES = ("pose", "refit")   # pose heads alone, on frozen inputs
 
 
 class Trainer:
@@ -142,13 +143,30 @@ class Trainer:
             stored["train_config"] = TrainConfig.from_dict(stored["train_config"]).to_dict()
         except (KeyError, TypeError, ValueError):
             pass
-        if json.loads(json.dumps(stored)) != json.loads(json.dumps(self._identity())):
+        if not self._continues(stored, int(state["stage_index"])):
             raise ValueError(f"{path} was trained with another model/train config or dataset; resume with the same "
-                             "arguments, or use a new --out folder")
+                             "arguments (only stages that have not started may be given epochs), or use a new "
+                             "--out folder")
         self.model.load_state_dict(payload["state_dict"])
         self.generator.set_state(state["generator_state"])
         self.history = list(payload["metadata"].get("history", []))
         return int(state["stage_index"]), int(state["epochs_done"]), state["optimizers"]
+
+    def _continues(self, stored: dict, stage_index: int) -> bool:
+        """Whether this trainer continues the run of identity ``stored`` (stopped in stage ``stage_index``):
+        the same identity, or one that differs only in the epochs of stages that had not started
+        (e.g. a finished run extended by a ``refit`` stage)."""
+        stored, own = json.loads(json.dumps(stored)), json.loads(json.dumps(self._identity()))
+        if stored == own:
+            return True
+        s_tc, o_tc = stored.pop("train_config"), own.pop("train_config")
+        if stored != own or set(s_tc) != set(o_tc):
+            return False
+        changed = {k for k in s_tc if s_tc[k] != o_tc[k]}
+        if not all(k.endswith("_epochs") for k in changed):
+            return False
+        done = plan_stages(self.model_config, TrainConfig.from_dict(s_tc))[:stage_index + 1]
+        return self.stages[:len(done)] == done
 
     # ------------------------------------------------------------ logging
     def _write_logs(self) -> None:
@@ -192,7 +210,8 @@ class Trainer:
         return {**means, "samples": int(sum(len(b) for b in batches))}
 
     def _uses_feature_cache(self, stage: Stage) -> bool:
-        return stage.name == "pose" and self.train_config.cache_pose_features and supports_feature_cache(self.model)
+        return (stage.name in _HEAD_STAGES and self.train_config.cache_pose_features
+                and supports_feature_cache(self.model))
 
     def _feature_caches(self) -> tuple[HeadFeatureCache, HeadFeatureCache | None, dict[str, float]]:
         """Train and val head-input caches, and the validation shape metrics (frozen in this stage)."""
@@ -223,8 +242,11 @@ class Trainer:
             first = start_epoch if si == start_stage else 0
             if first >= stage.epochs:
                 continue
-            if stage.name in ("pose", "direct") and first == 0 and self.train_config.standardize_head_inputs:
-                set_head_input_statistics(self.model, self.train_set)
+            if stage.name == "refit" and first == 0:
+                self.model.heads.reset_parameters(seed=self.train_config.seed + 1)
+            if stage.name in (*_HEAD_STAGES, "direct") and first == 0 and self.train_config.standardize_head_inputs:
+                frozen = stage.name == "refit" and self.train_config.standardize_frozen_features
+                set_head_input_statistics(self.model, self.train_set, all_columns=frozen)
             opts = configure_stage(self.model, stage)
             if opt_states is not None and si == start_stage and first > 0:
                 for k, o in opts.items():
