@@ -104,7 +104,10 @@ def test_killed_write_leaves_no_readable_shard(tmp_path):
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "ready"
-    time.sleep(0.3)
+    deadline = time.monotonic() + 30.0      # kill once the write has begun (its temp file exists), not
+    while (time.monotonic() < deadline and not path.exists()   # after a fixed delay: a busy machine
+           and not list(tmp_path.glob(".big.npz.*.tmp"))):     # may not have started writing by then
+        time.sleep(0.002)
     proc.kill()
     proc.wait()
     if path.exists():  # the write finished before the kill: then it must be complete
