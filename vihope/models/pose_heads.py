@@ -37,6 +37,9 @@ __all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS", "MIN_FEATURE_STD"]
 
 ROTATION_REPRESENTATIONS = ("6d", "quaternion")
 
+#: The identity rotation in each representation (the heads' initial output; its length is the output width).
+_IDENTITY = {"6d": (1.0, 0.0, 0.0, 0.0, 1.0, 0.0), "quaternion": (1.0, 0.0, 0.0, 0.0)}
+
 #: Floor of a learned feature column's std when the heads' inputs are z-scored (see the module docstring).
 MIN_FEATURE_STD = 0.1
 
@@ -64,14 +67,13 @@ class PoseHeads(nn.Module):
         self.register_buffer("input_std", torch.ones(in_dim))
         self.representation = rotation_representation
         self.translation = mlp(in_dim, hidden, 3)
-        self.rotation = mlp(in_dim, hidden, 4 if rotation_representation == "quaternion" else 6)
+        self.rotation = mlp(in_dim, hidden, len(_IDENTITY[rotation_representation]))
         self._init_outputs()
 
     @torch.no_grad()
     def _init_outputs(self) -> None:
         """Start at the identity rotation and a zero translation residual."""
-        identity = [1.0, 0.0, 0.0, 0.0] if self.representation == "quaternion" else [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
-        self.rotation[-1].bias.copy_(torch.tensor(identity))
+        self.rotation[-1].bias.copy_(torch.tensor(_IDENTITY[self.representation]))
         self.translation[-1].weight.mul_(0.1)
         self.translation[-1].bias.zero_()
 

@@ -24,7 +24,11 @@ from vihope.models import ModelConfig
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import TrainConfig
 
-__all__ = ["Stage", "plan_stages", "configure_stage", "train_step", "pose_loss"]
+__all__ = ["Stage", "HEAD_STAGES", "plan_stages", "configure_stage", "train_step", "pose_loss"]
+
+
+#: ViHOPE stages that train the pose heads alone, on frozen inputs.
+HEAD_STAGES = ("pose", "refit")
 
 
 @dataclass(frozen=True)
@@ -63,7 +67,7 @@ def _trainable(model: nn.Module, stage: str) -> tuple[list[nn.Module], list[nn.M
         return [model.encoder, model.decoder], []
     if stage == "gan":
         return [model.generator, model.image_encoder], [model.discriminator]
-    if stage in ("pose", "refit"):
+    if stage in HEAD_STAGES:
         return [model.heads], []
     if stage == "e2e":
         g = [model.generator, model.image_encoder, model.heads] if adversarial else [model.image_encoder, model.heads]
@@ -132,7 +136,7 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         lp, point = pose_loss(model(batch), batch, library, tc, generator)
         _step(opts["g"], lp)
         return {"loss": lp.item(), "point": point.item()}
-    if stage in ("pose", "refit"):
+    if stage in HEAD_STAGES:
         with torch.no_grad():
             enc = model.encode_inputs(batch)
             latent = model.complete(enc["latent_partial"], enc["image_feature"])

@@ -36,7 +36,7 @@ from vihope.train.config import TrainConfig, stage_lr
 from vihope.train.feature_cache import (HeadFeatureCache, cached_pose_step, head_feature_cache, supports_feature_cache,
                                         validate_cached)
 from vihope.train.head_stats import set_head_input_statistics
-from vihope.train.stages import Stage, configure_stage, plan_stages, train_step
+from vihope.train.stages import HEAD_STAGES, Stage, configure_stage, plan_stages, train_step
 from vihope.train.validate import validate
 from vihope.train.warm_start import load_initial_weights
 
@@ -45,7 +45,6 @@ __all__ = ["Trainer", "CSV_COLUMNS"]
 CSV_COLUMNS = ("stage", "stage_epoch", "epoch", "lr", "seconds", "samples", "loss", "jaccard", "d_loss", "g_adv",
                "point", "val_position_cm", "val_angular_deg", "val_angular_sym_deg", "val_add_cm", "val_add_s_cm", "val_iou", "val_cd")
 _IMAGE_STAGES = ("gan", "pose", "e2e", "refit", "direct")
-_HEAD_STAGES = ("pose", "refit")   # pose heads alone, on frozen inputs
 
 
 class Trainer:
@@ -210,7 +209,7 @@ class Trainer:
         return {**means, "samples": int(sum(len(b) for b in batches))}
 
     def _uses_feature_cache(self, stage: Stage) -> bool:
-        return (stage.name in _HEAD_STAGES and self.train_config.cache_pose_features
+        return (stage.name in HEAD_STAGES and self.train_config.cache_pose_features
                 and supports_feature_cache(self.model))
 
     def _feature_caches(self) -> tuple[HeadFeatureCache, HeadFeatureCache | None, dict[str, float]]:
@@ -244,7 +243,7 @@ class Trainer:
                 continue
             if stage.name == "refit" and first == 0:
                 self.model.heads.reset_parameters(seed=self.train_config.seed + 1)
-            if stage.name in (*_HEAD_STAGES, "direct") and first == 0 and self.train_config.standardize_head_inputs:
+            if stage.name in (*HEAD_STAGES, "direct") and first == 0 and self.train_config.standardize_head_inputs:
                 frozen = stage.name == "refit" and self.train_config.standardize_frozen_features
                 set_head_input_statistics(self.model, self.train_set, all_columns=frozen)
             opts = configure_stage(self.model, stage)
