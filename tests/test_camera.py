@@ -105,3 +105,28 @@ def test_object_pixels_decode_id_colours(objects):
         assert expected.any()
     finally:
         r.close()
+
+
+@pytest.mark.parametrize("how", ["close", "drop"])
+def test_freeing_one_renderer_leaves_another_intact(how):
+    """Two renderers in one process (two envs, a vector env's sync copies): closing or dropping one
+    must not touch the other's GL objects (it once freed them under the other's context, and the
+    survivor's depth came back negative and its colours wrong)."""
+    m, d = _model((0.05, 0.0, 0.1))
+    ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ball")])
+    cfg = CameraConfig(width=160, height=120)
+    keep = CameraRenderer(m, 0, ids, np.array([], dtype=int), cfg)
+    try:
+        before = keep.render(d)
+        other = CameraRenderer(m, 0, ids, np.array([], dtype=int), cfg)
+        other.render(d)
+        keep.render(d)                      # keep's GL context is the current one when other goes
+        if how == "close":
+            other.close()
+        del other
+        after = keep.render(d)
+        assert before["depth"].min() >= 0 and before["mask"].any()
+        for key in ("rgb", "depth", "mask"):
+            np.testing.assert_array_equal(after[key], before[key], err_msg=key)
+    finally:
+        keep.close()

@@ -243,8 +243,22 @@ class CameraRenderer:
         return out
 
     def close(self) -> None:
-        """Free the GL context."""
+        """Free the MuJoCo render context and the GL context (idempotent).
+
+        The render context's GL objects are deleted by name in whatever GL context is current, and
+        every context numbers its objects from 1: freeing it while another renderer's context is
+        current would delete *that* renderer's framebuffers (its later frames came back as garbage
+        depth and colour). So this renderer's own context is made current first.
+        """
         if getattr(self, "_gl", None) is not None:
+            self._gl.make_current()
             self._ctx.free()
             self._gl.free()
             self._gl = None
+
+    def __del__(self) -> None:
+        # An env dropped without close() must not free its GL objects under another env's context.
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown: GL may already be gone
+            pass
