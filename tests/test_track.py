@@ -68,3 +68,54 @@ def test_suite_errors(tmp_path):
     bad.write_text('name = "bad"\nseed_split = "train"\n[[methods]]\nname="o"\nkind="oracle"\n')
     with pytest.raises(ValueError, match="seed_split"):
         load_suite(str(bad))
+
+
+SWEEP = """
+name = "sweep"
+description = "test"
+objects = ["banana"]
+trajectories_per_object = 1
+steps = 12
+image_size = [64, 64]
+tactile_resolutions = [4, 8]
+tactile_point_budgets = [0, 20]
+occlusion_bins = [0.0, 0.5, 1.0]
+time_series_trajectories = 1
+loop_rate_steps = 2
+
+[[methods]]
+name = "ViHOPE"
+kind = "checkpoint"
+path = "checkpoints/vihope_default.pt"
+num_threads = 1
+decode_voxels = false
+
+[[methods]]
+name = "ICP"
+kind = "icp"
+"""
+
+
+def test_sweeps_batch_learned_methods_and_reuse_the_main_run(tmp_path):
+    """Both sweeps cover every method and budget/resolution; the main resolution's sweep entry is the
+    main run's raw result; a learned method's batched sweep estimates match its frame-by-frame ones."""
+    import numpy as np
+
+    from vihope_env.bench.rollout import record_trajectories
+    from vihope_env.bench.scoring import make_method, raw_estimates, run_on_trajectory
+    from vihope_env.bench.track import run_track
+
+    path = tmp_path / "sweep.toml"
+    path.write_text(SWEEP)
+    res = run_track(str(path), tmp_path / "report", progress=False)
+    assert set(res["tactile_budget_sweep"]) == {"ViHOPE", "ICP"}
+    assert all(set(d) == {"0", "20"} for d in res["tactile_budget_sweep"].values())
+    for name, by_res in res["tactile_resolution_sweep"].items():
+        assert set(by_res) == {"4", "8"}
+        assert by_res["4"]["angular_sym"] == res["methods"][name]["raw"]["angular_sym"]
+    suite = load_suite(str(path))
+    traj = record_trajectories(suite, 4)[0]
+    est = make_method(suite.methods[0], suite.objects)
+    batched = np.stack([e.pose for e in raw_estimates(est, traj)])
+    single = np.stack([e.pose for e in run_on_trajectory(est, traj, None)[0]])
+    np.testing.assert_allclose(batched, single, atol=1e-5)

@@ -65,6 +65,26 @@ def test_rejects_env_without_camera_and_bad_estimator():
         ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), estimator=_oracle(), outputs=("pose", "mesh"))
 
 
+def test_default_estimator_decodes_voxels_only_when_asked():
+    """The shipped ViHOPE skips its shape decoder unless completed_voxels is an output; the pose is
+    the same either way; a non-decoding estimator cannot serve completed_voxels (no silent zeros)."""
+    from vihope.estimator import ViHOPE
+
+    lean = ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), filter=False)
+    full = ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), filter=False,
+                             outputs=("pose", "completed_voxels"))
+    assert lean.estimator.decode_voxels is False and full.estimator.decode_voxels is True
+    obs_lean, _ = lean.reset(seed=0)
+    obs_full, _ = full.reset(seed=0)
+    np.testing.assert_array_equal(obs_lean["pose_estimate"], obs_full["pose_estimate"])
+    assert obs_full["completed_voxels"].any()
+    with pytest.raises(ValueError, match="decode_voxels"):
+        ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), outputs=("pose", "completed_voxels"),
+                          estimator=ViHOPE.from_checkpoint(decode_voxels=False))
+    lean.close()
+    full.close()
+
+
 def test_icp_tracker_plugs_in():
     from vihope_env.estimators import make_icp_tracker
 

@@ -28,8 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from vihope.frame import PoseEstimate, VisuoTactileFrame
-from vihope.geometry import (backproject_depth, camera_facing_pixels, matrix_to_quat, pose_to_matrix,
-                             quat_from_rotvec, quat_to_matrix)
+from vihope.geometry import backproject_depth, camera_facing_pixels, matrix_to_quat, pose_to_matrix, quat_to_matrix
 
 __all__ = ["ICPConfig", "ICPTracker", "ICPResult", "icp_point_to_plane", "best_hypothesis", "free_space_violation",
            "orientation_hypotheses", "sample_surface", "visuotactile_cloud"]
@@ -175,19 +174,34 @@ def _subsample(cloud: np.ndarray, max_points: int) -> np.ndarray:
 
 def _trimmed(dist: np.ndarray, max_dist: float, trim_fraction: float) -> np.ndarray:
     """Bool mask of the pairs kept: finite, within ``max_dist`` and among the closest ``trim_fraction``."""
-    keep = np.isfinite(dist) & (dist <= max_dist)
-    n_keep = int(keep.sum())
-    if trim_fraction < 1.0 and n_keep > 0:
-        kth = max(0, int(math.ceil(trim_fraction * n_keep)) - 1)
-        keep &= dist <= np.partition(dist[keep], kth)[kth]
+    keep = dist <= max_dist                  # a miss of the k-d tree is inf (and NaN never occurs)
+    if trim_fraction < 1.0:
+        n_keep = int(np.count_nonzero(keep))
+        if n_keep > 0:
+            kth = max(0, int(math.ceil(trim_fraction * n_keep)) - 1)
+            keep &= dist <= np.partition(dist[keep], kth)[kth]
     return keep
 
 
 def _fit_rms(dist: np.ndarray, cap: float, trim_fraction: float) -> float:
     """RMS of the ``trim_fraction`` smallest distances, each capped at ``cap`` (misses count as ``cap``)."""
-    d = np.sort(np.minimum(np.where(np.isfinite(dist), dist, cap), cap))
-    k = max(1, int(math.ceil(trim_fraction * len(d))))
-    return float(np.sqrt(np.mean(d[:k] ** 2)))
+    d = np.minimum(dist, cap)                # inf (a miss) -> cap
+    if trim_fraction < 1.0:
+        k = max(1, int(math.ceil(trim_fraction * len(d))))
+        d = np.partition(d, k - 1)[:k]
+    return math.sqrt(float(np.dot(d, d)) / len(d))
+
+
+def _rotvec_matrix(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a rotation vector (3,) (radians), by Rodrigues' formula."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < 1e-12:
+        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
+    s, c1 = math.sin(theta) / theta, (1.0 - math.cos(theta)) / (theta * theta)
+    return np.array([[1.0 - c1 * (y * y + z * z), c1 * x * y - s * z, c1 * x * z + s * y],
+                     [c1 * x * y + s * z, 1.0 - c1 * (x * x + z * z), c1 * y * z - s * x],
+                     [c1 * x * z - s * y, c1 * y * z + s * x, 1.0 - c1 * (x * x + y * y)]])
 
 
 def icp_point_to_plane(scene: np.ndarray, tree: cKDTree, model_points: np.ndarray, model_normals: np.ndarray,
@@ -209,23 +223,31 @@ def icp_point_to_plane(scene: np.ndarray, tree: cKDTree, model_points: np.ndarra
     r_inv = r0.T.copy()                      # object <- camera
     t_inv = -r0.T @ np.asarray(pose_init[:3], np.float64)
     iterations, rms, n_inliers = 0, max_dist, 0
+    rot_tol2, trans_tol2 = rotation_tol * rotation_tol, translation_tol * translation_tol
     for iterations in range(1, max_iterations + 1):
-        x = scene @ r_inv.T + t_inv
+        x = scene @ r_inv.T
+        x += t_inv
         dist, idx = tree.query(x, k=1, distance_upper_bound=max_dist)
         keep = _trimmed(dist, max_dist, trim_fraction)
-        rms, n_inliers = _fit_rms(dist, max_dist, trim_fraction), int(keep.sum())
+        rms = _fit_rms(dist, max_dist, trim_fraction)
+        ik = idx[keep]
+        n_inliers = len(ik)
         if n_inliers < 6:
             break
-        xk, nk = x[keep], model_normals[idx[keep]]
-        residual = np.einsum("ij,ij->i", nk, xk - model_points[idx[keep]])
-        jac = np.hstack([np.cross(xk, nk), nk])   # d residual / d (rotation, translation)
+        xk, nk = x[keep], model_normals[ik]
+        residual = np.einsum("ij,ij->i", nk, xk - model_points[ik])
+        jac = np.empty((n_inliers, 6))       # d residual / d (rotation, translation): [x cross n, n]
+        jac[:, 0] = xk[:, 1] * nk[:, 2] - xk[:, 2] * nk[:, 1]
+        jac[:, 1] = xk[:, 2] * nk[:, 0] - xk[:, 0] * nk[:, 2]
+        jac[:, 2] = xk[:, 0] * nk[:, 1] - xk[:, 1] * nk[:, 0]
+        jac[:, 3:] = nk
         jtj = jac.T @ jac
-        damping = 1e-12 + 1e-4 * np.trace(jtj) / 6.0  # keeps unobservable directions (a can's spin) still
-        step = np.linalg.solve(jtj + damping * np.eye(6), -jac.T @ residual)
-        d_rot = quat_to_matrix(quat_from_rotvec(step[:3]))
+        jtj.flat[::7] += 1e-12 + 1e-4 * float(np.trace(jtj)) / 6.0   # keeps unobservable directions (a can's spin) still
+        step = np.linalg.solve(jtj, -(jac.T @ residual))
+        d_rot = _rotvec_matrix(step[:3])
         r_inv = d_rot @ r_inv
         t_inv = d_rot @ t_inv + step[3:]
-        if np.linalg.norm(step[:3]) < rotation_tol and np.linalg.norm(step[3:]) < translation_tol:
+        if float(step[:3] @ step[:3]) < rot_tol2 and float(step[3:] @ step[3:]) < trans_tol2:
             break
     rot = r_inv.T
     pose = np.concatenate([-rot @ t_inv, matrix_to_quat(rot)])

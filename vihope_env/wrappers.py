@@ -36,7 +36,8 @@ class ViHOPEObservation(gym.ObservationWrapper):
         env: an env with ``rgb``, ``depth``, ``mask`` (and ideally tactile) observations and the
             ``ViHOPE-InHand-v0`` info keys.
         estimator: anything with ``estimate(frame) -> PoseEstimate``; None loads the shipped ViHOPE
-            checkpoint. Estimators with ``uses_ground_truth`` (the oracle) get the true pose first.
+            checkpoint (decoding voxels only when ``outputs`` asks for ``completed_voxels``).
+            Estimators with ``uses_ground_truth`` (the oracle) get the true pose first.
         filter: True = a :class:`vihope.filter.PoseFilter` (symmetry from the episode's object),
             a PoseFilterConfig to choose its parameters, or False for raw estimates.
         outputs: subset of :data:`OUTPUTS`; "pose" is always on.
@@ -59,11 +60,14 @@ class ViHOPEObservation(gym.ObservationWrapper):
         unknown = [o for o in outputs if o not in OUTPUTS]
         if unknown:
             raise ValueError(f"outputs: unknown {unknown}; choose from {OUTPUTS}")
-        if estimator is None:
+        if estimator is None:   # the shape decoder (~1.3 ms a frame) runs only when its voxels are wanted
             from vihope.estimator import ViHOPE
-            estimator = ViHOPE.from_checkpoint()
+            estimator = ViHOPE.from_checkpoint(decode_voxels="completed_voxels" in outputs)
         if not callable(getattr(estimator, "estimate", None)):
             raise TypeError(f"estimator must have an estimate(frame) method, got {type(estimator).__name__}")
+        if "completed_voxels" in outputs and getattr(estimator, "decode_voxels", True) is False:
+            raise ValueError("outputs asks for completed_voxels but the estimator was loaded with "
+                             "decode_voxels=False; load it with decode_voxels=True or drop that output")
         self.estimator = estimator
         self.outputs = tuple(outputs)
         if filter is True:

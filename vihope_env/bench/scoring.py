@@ -14,7 +14,7 @@ from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.metrics import add, add_s, angular_error_deg, angular_error_sym_deg, position_error
 from vihope.symmetry import Symmetry
 
-__all__ = ["FrameErrors", "run_on_trajectory", "frame_errors", "subsample_tactile", "make_method"]
+__all__ = ["FrameErrors", "run_on_trajectory", "raw_estimates", "frame_errors", "subsample_tactile", "make_method"]
 
 
 @dataclass
@@ -69,6 +69,24 @@ def run_on_trajectory(estimator: Any, traj, filter_config: PoseFilterConfig | No
             f = flt.update(est)
             filtered.append(dataclasses.replace(f, latency_ms=t_est + (time.perf_counter() - t1) * 1e3))
     return raw, filtered
+
+
+def raw_estimates(estimator: Any, traj, chunk: int = 64) -> list[PoseEstimate]:
+    """Raw estimates of every frame of ``traj``, for the sweeps (no filter, latency not reported).
+
+    An estimator with ``estimate_batch`` (ViHOPE, the baselines, the ICP refiner over them) treats
+    frames independently, so they go through it in chunks of ``chunk`` frames (about 3x the batch-1
+    throughput; poses agree with batch 1 to ~1e-6). Stateful trackers (the ICP tracker) and
+    estimators that need the truth (the oracle) run frame by frame, as in :func:`run_on_trajectory`.
+    """
+    if not hasattr(estimator, "estimate_batch") or getattr(estimator, "uses_ground_truth", False):
+        return run_on_trajectory(estimator, traj, None)[0]
+    if hasattr(estimator, "reset"):
+        estimator.reset()
+    out: list[PoseEstimate] = []
+    for i in range(0, len(traj.frames), chunk):
+        out.extend(estimator.estimate_batch(traj.frames[i:i + chunk]))
+    return out
 
 
 def frame_errors(estimates: list[PoseEstimate], true_poses: np.ndarray, model_points: np.ndarray,

@@ -22,7 +22,8 @@ from vihope.filter import PoseFilterConfig
 from vihope.metrics import mean_ci95
 from vihope.report import binned_stats, markdown_table, plot_binned, plot_series, write_json
 from vihope_env.bench.rollout import record_trajectories
-from vihope_env.bench.scoring import FrameErrors, frame_errors, make_method, run_on_trajectory, subsample_tactile
+from vihope_env.bench.scoring import (FrameErrors, frame_errors, make_method, raw_estimates, run_on_trajectory,
+                                      subsample_tactile)
 from vihope_env.bench.suite import load_suite
 
 __all__ = ["run_track", "add_track_command", "FLIP_DEG"]
@@ -107,7 +108,9 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     ntac = np.concatenate([t.n_tactile for t in trajs]).astype(float)
     obj_of_frame = np.concatenate([[t.object_name] * len(t.frames) for t in trajs])
     is_sym = np.isin(obj_of_frame, sorted(sym_objects))
-    tac_edges = np.unique(np.quantile(ntac, np.linspace(0, 1, 6))) if len(ntac) else np.array([0, 1])
+    tac_edges = np.unique(np.quantile(ntac, np.linspace(0, 1, 6))) if len(ntac) else np.array([0.0])
+    if len(tac_edges) < 2:   # every frame touched by as many taxels: one bin around that count
+        tac_edges = np.array([tac_edges[0], tac_edges[0] + 1.0])
     occ_series, tac_series = {}, {}
     for name, errs in per_method_errors.items():
         entry: dict[str, Any] = {}
@@ -127,12 +130,11 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
         flt_flip = entry["filtered"]["symmetric_objects"]["flip_rate"]
         entry["flip_reduction_symmetric"] = (1.0 - flt_flip / raw_flip) if raw_flip and raw_flip > 0 else None
         results["methods"][name] = entry
-    results["tactile_budget_sweep"] = _budget_sweep(suite, methods, trajs, model_pts)
-    results["tactile_resolution_sweep"] = {
-        name: {str(r): _summary(FrameErrors.concat(
-            [frame_errors(run_on_trajectory(est, t, None)[0], t.poses, model_pts[t.object_name], t.symmetry)
-             for t in recorded[r]])) for r in suite.tactile_resolutions}
-        for name, est in methods.items()} if len(suite.tactile_resolutions) > 1 else {}
+    bar = tqdm(total=_sweep_size(suite, methods, trajs), desc="sweeps", disable=not progress)
+    results["tactile_budget_sweep"] = _budget_sweep(suite, methods, trajs, model_pts, bar)
+    results["tactile_resolution_sweep"] = _resolution_sweep(suite, methods, recorded, per_method_errors,
+                                                            model_pts, bar)
+    bar.close()
     results["loop_rate"] = _loop_rate(suite, methods, fcfg)
     results["seconds"] = round(time.perf_counter() - t_start, 1)
     _plots(out, occ_series, tac_series, results, per_method_errors, trajs, suite)
@@ -141,7 +143,15 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     return results
 
 
-def _budget_sweep(suite, methods, trajs, model_pts) -> dict[str, Any]:
+def _sweep_size(suite, methods, trajs) -> int:
+    """Trajectory runs the two sweeps make (for the progress bar)."""
+    n_budget = sum(not getattr(e, "uses_ground_truth", False) for e in methods.values())
+    n_res = len(suite.tactile_resolutions) - 1 if len(suite.tactile_resolutions) > 1 else 0
+    return len(trajs) * (n_budget * len(suite.tactile_point_budgets) + len(methods) * n_res)
+
+
+def _budget_sweep(suite, methods, trajs, model_pts, bar) -> dict[str, Any]:
+    """Raw errors with each tactile point budget (the paper's Fig. 6), per method (not the oracle)."""
     out = {}
     for name, est in methods.items():
         if getattr(est, "uses_ground_truth", False) or not suite.tactile_point_budgets:
@@ -152,9 +162,27 @@ def _budget_sweep(suite, methods, trajs, model_pts) -> dict[str, Any]:
             errs = []
             for t in trajs:
                 sub = dataclasses.replace(t, frames=[subsample_tactile(f, budget, rng) for f in t.frames])
-                errs.append(frame_errors(run_on_trajectory(est, sub, None)[0], t.poses, model_pts[t.object_name],
-                                         t.symmetry))
+                errs.append(frame_errors(raw_estimates(est, sub), t.poses, model_pts[t.object_name], t.symmetry))
+                bar.update(1)
             out[name][str(budget)] = _summary(FrameErrors.concat(errs))
+    return out
+
+
+def _resolution_sweep(suite, methods, recorded, per_method_errors, model_pts, bar) -> dict[str, Any]:
+    """Raw errors at each tactile resolution (the trajectories re-recorded at each); the main
+    resolution reuses the main run's raw errors."""
+    if len(suite.tactile_resolutions) < 2:
+        return {}
+    main_res = suite.tactile_resolutions[0]
+    out: dict[str, Any] = {}
+    for name, est in methods.items():
+        out[name] = {str(main_res): _summary(FrameErrors.concat(per_method_errors[name]["raw"]))}
+        for r in suite.tactile_resolutions[1:]:
+            errs = []
+            for t in recorded[r]:
+                errs.append(frame_errors(raw_estimates(est, t), t.poses, model_pts[t.object_name], t.symmetry))
+                bar.update(1)
+            out[name][str(r)] = _summary(FrameErrors.concat(errs))
     return out
 
 
