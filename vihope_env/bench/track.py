@@ -83,10 +83,9 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
             skipped[spec.name] = str(e)
     n_traj = len(suite.objects) * suite.trajectories_per_object
     main_res = suite.tactile_resolutions[0]
-    bar = tqdm(total=n_traj * len(suite.tactile_resolutions), desc="recording", disable=not progress)
-    recorded = {r: record_trajectories(suite, r, bar) for r in suite.tactile_resolutions}
+    bar = tqdm(total=n_traj, desc="recording", disable=not progress)
+    trajs = record_trajectories(suite, main_res, bar)   # the other resolutions: one at a time, in the sweep
     bar.close()
-    trajs = recorded[main_res]
     results: dict[str, Any] = {"suite": suite.name, "methods": {}, "skipped_methods": skipped,
                                "filter_config": fcfg.__dict__, "trajectories": len(trajs),
                                "frames": int(sum(len(t.frames) for t in trajs)),
@@ -132,8 +131,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
         results["methods"][name] = entry
     bar = tqdm(total=_sweep_size(suite, methods, trajs), desc="sweeps", disable=not progress)
     results["tactile_budget_sweep"] = _budget_sweep(suite, methods, trajs, model_pts, bar)
-    results["tactile_resolution_sweep"] = _resolution_sweep(suite, methods, recorded, per_method_errors,
-                                                            model_pts, bar)
+    results["tactile_resolution_sweep"] = _resolution_sweep(suite, methods, per_method_errors, model_pts, bar)
     bar.close()
     results["loop_rate"] = _loop_rate(suite, methods, fcfg)
     results["seconds"] = round(time.perf_counter() - t_start, 1)
@@ -146,8 +144,8 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
 def _sweep_size(suite, methods, trajs) -> int:
     """Trajectory runs the two sweeps make (for the progress bar)."""
     n_budget = sum(not getattr(e, "uses_ground_truth", False) for e in methods.values())
-    n_res = len(suite.tactile_resolutions) - 1 if len(suite.tactile_resolutions) > 1 else 0
-    return len(trajs) * (n_budget * len(suite.tactile_point_budgets) + len(methods) * n_res)
+    n_res = len(suite.tactile_resolutions) - 1
+    return len(trajs) * (n_budget * len(suite.tactile_point_budgets) + (len(methods) + 1) * n_res)
 
 
 def _budget_sweep(suite, methods, trajs, model_pts, bar) -> dict[str, Any]:
@@ -168,21 +166,24 @@ def _budget_sweep(suite, methods, trajs, model_pts, bar) -> dict[str, Any]:
     return out
 
 
-def _resolution_sweep(suite, methods, recorded, per_method_errors, model_pts, bar) -> dict[str, Any]:
-    """Raw errors at each tactile resolution (the trajectories re-recorded at each); the main
-    resolution reuses the main run's raw errors."""
+def _resolution_sweep(suite, methods, per_method_errors, model_pts, bar) -> dict[str, Any]:
+    """Raw errors at each tactile resolution: the main one from the main run; each other one on
+    the suite's trajectories re-recorded at it (one resolution in memory at a time: the full suite's
+    frames at four resolutions would need some 15 GB)."""
     if len(suite.tactile_resolutions) < 2:
         return {}
     main_res = suite.tactile_resolutions[0]
-    out: dict[str, Any] = {}
-    for name, est in methods.items():
-        out[name] = {str(main_res): _summary(FrameErrors.concat(per_method_errors[name]["raw"]))}
-        for r in suite.tactile_resolutions[1:]:
+    out: dict[str, Any] = {name: {str(main_res): _summary(FrameErrors.concat(per_method_errors[name]["raw"]))}
+                           for name in methods}
+    for r in suite.tactile_resolutions[1:]:
+        trajs = record_trajectories(suite, r, bar)
+        for name, est in methods.items():
             errs = []
-            for t in recorded[r]:
+            for t in trajs:
                 errs.append(frame_errors(raw_estimates(est, t), t.poses, model_pts[t.object_name], t.symmetry))
                 bar.update(1)
             out[name][str(r)] = _summary(FrameErrors.concat(errs))
+        del trajs
     return out
 
 
