@@ -37,3 +37,30 @@ def test_render_breakdown_reports_the_passes(capsys):
     blind.close()
     assert main(["perf", "--render-breakdown", "--steps", "2", "--repeats", "1"]) == 0
     assert "hand_drawing_ms" in capsys.readouterr().out
+
+
+def test_paired_peer_unavailable_is_reported_not_raised(tmp_path):
+    import sys
+
+    from vihope_env.bench.perf import PEER_ID, measure_paired
+
+    missing = measure_paired(str(tmp_path / "no-such-python"), steps=2, repeats=1)
+    assert missing["available"] is False and "no-such-python" in missing["reason"]
+    try:
+        import gymnasium_robotics  # noqa: F401
+    except ImportError:      # this interpreter has no peer: the child's import error names it
+        out = measure_paired(sys.executable, steps=2, repeats=1)
+        assert out["available"] is False and PEER_ID in out["reason"] and "gymnasium_robotics" in out["reason"]
+
+
+def test_paired_blocks_with_the_real_peer():
+    import pytest
+
+    from vihope_env.bench.perf import default_peer_python, measure_paired
+
+    out = measure_paired(default_peer_python(), steps=5, peer_steps=5, repeats=2, modalities=("tactile", "proprio"))
+    if not out["available"]:
+        pytest.skip(f"no peer interpreter (scripts/setup_peer.sh makes one): {out['reason']}")
+    assert len(out["ratios"]) == 2 and out["ours_steps_per_s"] > 0 and out["peer_steps_per_s"] > 0
+    ratios = sorted(out["ratios"])
+    assert ratios[0] - 1e-3 <= out["ratio_median"] <= ratios[-1] + 1e-3   # ratios are rounded to 3 places

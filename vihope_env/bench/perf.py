@@ -4,6 +4,11 @@
 Speeds are medians over repeats (these machines are shared and noisy); only ``env.step`` calls are
 timed (episode resets, which settle the grasp, are not), for our env and the peer alike. With numba
 available, physics + tactile is also measured on the numpy tactile path (``VIHOPE_ENV_NUMBA=0``).
+
+The ratio to the peer comes from *paired* blocks: the peer runs in a server process kept alive
+beside ours, and blocks of our env and of the peer alternate, so that the host's load drifts (seen
+to move either rate by 30 % within a minute) hit both sides of each pair alike; the reported ratio is
+the median of the per-pair ratios.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from typing import Any
 
@@ -19,20 +25,25 @@ import numpy as np
 
 from vihope_env import tactile_kernel
 
-__all__ = ["measure_env", "measure_peer", "run_perf"]
+__all__ = ["measure_env", "measure_paired", "run_perf"]
 
 PEER_ID = "HandManipulateBlock_ContinuousTouchSensors-v1"
 
-_PEER_SNIPPET = r"""
+_PEER_SERVER = r"""
 import json, sys, time, numpy as np
 import gymnasium as gym, gymnasium_robotics
 gym.register_envs(gymnasium_robotics)
 env = gym.make("%s")
 env.reset(seed=0)
-steps, repeats = %d, %d
-rates = []
 zero = np.zeros(env.action_space.shape, np.float32)
-for _ in range(repeats):
+for _ in range(20):
+    env.step(zero)
+import mujoco
+print(json.dumps({"ready": True, "mujoco": mujoco.__version__}), flush=True)
+for line in sys.stdin:
+    steps = int(line)
+    if steps <= 0:
+        break
     spent = 0.0
     for _ in range(steps):
         t0 = time.perf_counter()
@@ -40,10 +51,84 @@ for _ in range(repeats):
         spent += time.perf_counter() - t0
         if term or trunc:
             env.reset()
-    rates.append(steps / spent)
-import mujoco
-print(json.dumps({"steps_per_s": float(np.median(rates)), "mujoco": mujoco.__version__}))
+    print(json.dumps({"steps_per_s": steps / spent}), flush=True)
 """
+
+
+def _timed_block(env, action: np.ndarray, steps: int) -> float:
+    """env.step/s over ``steps`` steps; only ``env.step`` is timed (resets, which settle the grasp,
+    are not: the peer server does the same)."""
+    spent = 0.0
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        _, _, term, trunc, _ = env.step(action)
+        spent += time.perf_counter() - t0
+        if term or trunc:
+            env.reset()
+    return steps / spent
+
+
+class _PeerServer:
+    """The peer env in a child process that runs blocks of steps on request (see the module)."""
+
+    def __init__(self, python: str) -> None:
+        self._stderr = tempfile.TemporaryFile(mode="w+")   # a file, not a pipe: warnings cannot block the peer
+        self.proc = subprocess.Popen([python, "-c", _PEER_SERVER % PEER_ID], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=self._stderr, text=True)
+        hello = self.proc.stdout.readline()
+        if not hello:
+            self.proc.wait(timeout=60)
+            self._stderr.seek(0)
+            err = (self._stderr.read().strip().splitlines() or ["unknown error"])[-1]
+            self._stderr.close()
+            raise RuntimeError(f"{PEER_ID} not runnable with {python}: {err}")
+        self.mujoco = json.loads(hello)["mujoco"]
+
+    def block(self, steps: int) -> float:
+        """env.step/s of one block of ``steps`` peer steps."""
+        self.proc.stdin.write(f"{steps}\n")
+        self.proc.stdin.flush()
+        return float(json.loads(self.proc.stdout.readline())["steps_per_s"])
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.stdin.write("0\n")
+            self.proc.stdin.flush()
+            self.proc.wait(timeout=60)
+        self._stderr.close()
+
+
+def measure_paired(python: str | None = None, steps: int = 200, peer_steps: int = 500, repeats: int = 5,
+                   **make_kwargs: Any) -> dict[str, Any]:
+    """Our env (``make_kwargs``) and the peer in alternating blocks; medians and the paired ratio.
+
+    Returns ``{"available": False, "reason": ...}`` when the peer cannot run in ``python``.
+    """
+    import gymnasium as gym
+    import vihope_env  # noqa: F401
+
+    python = python or default_peer_python()
+    try:
+        peer = _PeerServer(python)
+    except (OSError, RuntimeError, ValueError) as exc:
+        return {"available": False, "reason": str(exc)}
+    env = gym.make("ViHOPE-InHand-v0", max_episode_steps=10**9, **make_kwargs)
+    try:
+        env.reset(seed=0)
+        zero = np.zeros(env.action_space.shape, np.float32)
+        for _ in range(10):
+            env.step(zero)
+        ours, theirs = [], []
+        for _ in range(repeats):
+            ours.append(_timed_block(env, zero, steps))
+            theirs.append(peer.block(peer_steps))
+    finally:
+        env.close()
+        peer.close()
+    ratios = np.array(ours) / np.array(theirs)
+    return {"available": True, "python": python, "mujoco": peer.mujoco,
+            "ours_steps_per_s": float(np.median(ours)), "peer_steps_per_s": float(np.median(theirs)),
+            "ratio_median": float(np.median(ratios)), "ratios": [round(float(r), 3) for r in ratios]}
 
 
 def measure_env(steps: int = 200, repeats: int = 5, **make_kwargs: Any) -> dict[str, float]:
@@ -56,16 +141,7 @@ def measure_env(steps: int = 200, repeats: int = 5, **make_kwargs: Any) -> dict[
     zero = np.zeros(env.action_space.shape, np.float32)
     for _ in range(10):
         env.step(zero)
-    rates = []
-    for _ in range(repeats):
-        spent = 0.0  # env.step only: resets (grasp settling) are timed out, for the peer too
-        for _ in range(steps):
-            t0 = time.perf_counter()
-            _, _, term, trunc, _ = env.step(zero)
-            spent += time.perf_counter() - t0
-            if term or trunc:
-                env.reset()
-        rates.append(steps / spent)
+    rates = [_timed_block(env, zero, steps) for _ in range(repeats)]
     env.close()
     return {"steps_per_s": float(np.median(rates)), "ms_per_step": float(1000.0 / np.median(rates))}
 
@@ -76,26 +152,6 @@ def default_peer_python() -> str:
 
     peer = Path(__file__).resolve().parents[2] / ".venv-peer" / "bin" / "python"
     return str(peer) if peer.exists() else sys.executable
-
-
-def measure_peer(python: str | None = None, steps: int = 500, repeats: int = 5) -> dict[str, Any]:
-    """Run the peer env in ``python`` (an interpreter with gymnasium-robotics and mujoco <= 3.11).
-
-    Returns ``{"available": False, "reason": ...}`` when it cannot be imported there.
-    """
-    python = python or default_peer_python()
-    code = _PEER_SNIPPET % (PEER_ID, steps, repeats)
-    try:
-        proc = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=600)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return {"available": False, "reason": str(exc)}
-    if proc.returncode != 0:
-        last = (proc.stderr.strip().splitlines() or ["unknown error"])[-1]
-        return {"available": False, "reason": f"{PEER_ID} not runnable with {python}: {last}"}
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
-    out["available"] = True
-    out["python"] = python
-    return out
 
 
 def run_perf(peer_python: str | None = None, steps: int = 200, repeats: int = 5) -> dict[str, Any]:
@@ -116,10 +172,15 @@ def run_perf(peer_python: str | None = None, steps: int = 200, repeats: int = 5)
                 os.environ.pop("VIHOPE_ENV_NUMBA", None)
             else:
                 os.environ["VIHOPE_ENV_NUMBA"] = previous
-    result["peer"] = measure_peer(peer_python, steps=max(steps, 500), repeats=repeats)
-    if result["peer"].get("available"):
-        result["physics_tactile_vs_peer"] = (result["physics_tactile"]["steps_per_s"]
-                                             / result["peer"]["steps_per_s"])
+    paired = measure_paired(peer_python, steps=steps, peer_steps=max(steps, 500), repeats=repeats,
+                            modalities=("tactile", "proprio"))
+    if paired["available"]:
+        result["peer"] = {"available": True, "steps_per_s": paired["peer_steps_per_s"],
+                          "mujoco": paired["mujoco"], "python": paired["python"]}
+        result["physics_tactile_paired"] = paired
+        result["physics_tactile_vs_peer"] = paired["ratio_median"]
+    else:
+        result["peer"] = paired
     return result
 
 
