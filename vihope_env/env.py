@@ -296,11 +296,14 @@ class InHandEnv(gym.Env):
                                         world.spec.radius)
         self._last_tactile = reading
         if "tactile" in mods:
-            pts = reading.points_world.astype(np.float64) @ t_cam_world[:3, :3].T + t_cam_world[:3, 3]
-            pts[~reading.contact_mask] = 0.0
+            contact = reading.contact_mask
+            pts = np.zeros(reading.points_world.shape, np.float32)   # zeros where not in contact
+            if contact.any():   # only the taxels in contact are moved to the camera frame
+                sel = reading.points_world[contact].astype(np.float64)
+                pts[contact] = (sel @ t_cam_world[:3, :3].T + t_cam_world[:3, 3]).astype(np.float32)
             obs["tactile_pressure"] = reading.pressure.astype(np.float32)
-            obs["tactile_points"] = pts.astype(np.float32)
-            obs["tactile_mask"] = reading.contact_mask.astype(np.uint8)
+            obs["tactile_points"] = pts
+            obs["tactile_mask"] = contact.astype(np.uint8)
         if "proprio" in mods:
             obs["hand_qpos"] = np.asarray(sim.hand_qpos(), dtype=np.float32)
             obs["wrist_pose"] = _pose_in_camera(t_cam_world, sim.wrist_pose_world()).astype(np.float32)

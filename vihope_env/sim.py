@@ -275,7 +275,8 @@ class InHandSim:
         it when the episode started (measured in the palm frame, so long objects held off-centre are
         not "dropped"), or has fallen below the hand (lower than every hand geom by more than its
         radius)."""
-        if np.linalg.norm(self._object_offset_in_palm() - self._held_offset) > self.config.drop_distance:
+        moved = self._object_offset_in_palm() - self._held_offset
+        if math.sqrt(float(moved @ moved)) > self.config.drop_distance:   # = np.linalg.norm, without its overhead
             return True
         p_z = self.data.qpos[self._object_qpos + 2]
         return bool(p_z < self.data.geom_xpos[self.hand_geom_ids, 2].min() - self.spec.radius)
