@@ -234,3 +234,38 @@ def test_hypotheses_and_surface_sampling():
     assert np.all(np.abs(p1) <= np.array([0.03, 0.02, 0.015]) + 1e-12)
     outward = np.sum(n1 * p1, axis=1)
     assert np.all(outward > 0.0)
+
+
+def test_tracker_appearance_check_turns_a_flipped_track_around():
+    """Started on the turned-over scissors (a pose the geometry fits as well as the truth), the plain
+    tracker keeps it; with the appearance check the colours turn the track to the true face, and
+    the next frame's track starts from there."""
+    import gymnasium as gym
+
+    import vihope_env  # noqa: F401
+    from vihope.geometry import quat_from_axis_angle, quat_multiply
+    from vihope.metrics import angular_error_deg
+    from vihope_env.estimators import make_icp_tracker
+    from vihope_env.frames import frame_from_obs
+
+    env = gym.make("ViHOPE-InHand-v0", object_name="scissors", image_size=(128, 128))
+    obs, info = env.reset(seed=3)
+    zero = np.zeros(env.action_space.shape, np.float32)
+    frames = []
+    for _ in range(6):
+        obs, _, _, _, info = env.step(zero)
+        frames.append((frame_from_obs(obs, info), info["object_pose"]))
+    env.close()
+    (frame, truth), (next_frame, next_truth) = frames[-2], frames[-1]
+    turned_over = np.concatenate([truth[:3], quat_multiply(truth[3:], quat_from_axis_angle(np.array([1.0, 0, 0]),
+                                                                                           np.pi))])
+    plain, colored = make_icp_tracker(["scissors"], appearance=False), make_icp_tracker(["scissors"])
+    stuck = plain.estimate(frame, init_pose=turned_over)
+    fixed = colored.estimate(frame, init_pose=turned_over)
+    assert angular_error_deg(truth[None, 3:], stuck.pose[None, 3:])[0] > 170
+    assert angular_error_deg(truth[None, 3:], fixed.pose[None, 3:])[0] < 3
+    assert angular_error_deg(next_truth[None, 3:], colored.estimate(next_frame).pose[None, 3:])[0] < 3
+    with pytest.raises(ValueError, match="appearance must be"):
+        make_icp_tracker(["scissors"], appearance="yes")
+    with pytest.raises(ValueError, match="AppearanceCheck"):
+        ICPTracker({"scissors": (np.zeros((10, 3)), np.ones((10, 3)))}, appearance=object())

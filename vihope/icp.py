@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -298,6 +298,10 @@ class ICPTracker:
     Args:
         models: object name -> ``(points (M, 3), normals (M, 3))`` object-frame surface samples (m).
         config: :class:`ICPConfig`.
+        appearance: optional :class:`vihope.appearance.AppearanceCheck`: after each accepted fit of a
+            near-symmetric object, the geometrically equivalent flip whose colours agree better with
+            the image replaces it (geometry alone cannot tell a mustard bottle's front from its back,
+            and the track would keep whichever face it acquired).
 
     Example:
         >>> tracker = ICPTracker({"box": sample_surface(v, f, 2000, rng)})  # doctest: +SKIP
@@ -305,9 +309,13 @@ class ICPTracker:
     """
 
     def __init__(self, models: Mapping[str, tuple[np.ndarray, np.ndarray]],
-                 config: ICPConfig = ICPConfig()) -> None:
+                 config: ICPConfig = ICPConfig(), appearance: Any = None) -> None:
         if not isinstance(config, ICPConfig):
             raise ValueError(f"config must be an ICPConfig, got {type(config).__name__}")
+        if appearance is not None and not callable(getattr(appearance, "choose", None)):
+            raise ValueError(f"appearance must be a vihope.appearance.AppearanceCheck (or have its choose()), "
+                             f"got {type(appearance).__name__}")
+        self._appearance = appearance
         if not models:
             raise ValueError("models is empty: give {object_name: (points (M, 3), normals (M, 3))}")
         self.config = config
@@ -420,6 +428,9 @@ class ICPTracker:
             return PoseEstimate.invalid(f"ICP lost the track: trimmed RMS {result.rms * 1000:.1f} mm > "
                                         f"lost_rms {c.lost_rms * 1000:.1f} mm; re-acquiring next frame",
                                         _ms(start))
+        if self._appearance is not None:     # a near-symmetric object's flip, settled by its colours
+            result, _ = self._appearance.choose(name, frame, cloud, result, model)
+            self._last_result = result
         self._track_name = name
         self._history = (self._history + [result.pose])[-2:]
         return PoseEstimate(result.pose[:3].copy(), result.pose[3:].copy(), valid=True,

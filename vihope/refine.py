@@ -33,10 +33,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from vihope.appearance import AppearanceCheck
 from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.geometry import quat_canonical, quat_multiply, quat_to_matrix
-from vihope.appearance import appearance_cost
-from vihope.icp import ICPResult, _subsample, best_hypothesis, icp_point_to_plane, visuotactile_cloud
+from vihope.icp import _subsample, best_hypothesis, icp_point_to_plane, visuotactile_cloud
 from vihope.symmetry import Symmetry, fold_to_reference
 
 __all__ = ["RefineConfig", "ICPRefiner", "flip_classes", "flip_hypotheses", "FLIPS"]
@@ -177,8 +177,7 @@ class ICPRefiner:
             raise ValueError("models is empty: give {object_name: (points (M, 3), normals (M, 3))}")
         self.base, self.config = base, config
         self._models: dict[str, tuple[np.ndarray, np.ndarray, cKDTree, Symmetry | None]] = {}
-        #: object name -> ``(points, normals, colours)`` subsampled for the appearance check.
-        self._colored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        colored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         for name, model in models.items():
             if len(model) not in (2, 3):
                 raise ValueError(f"model {name!r} must be (points, normals) or (points, normals, colors), "
@@ -193,10 +192,12 @@ class ICPRefiner:
                 if col.shape != pts.shape or not np.all(np.isfinite(col)) or col.min() < 0 or col.max() > 1:
                     raise ValueError(f"model {name!r} colors must be (M, 3) = {pts.shape} RGB in [0, 1], "
                                      f"got shape {col.shape}")
-                n = config.appearance_points
-                self._colored[name] = (_subsample(pts, n), _subsample(nrm, n), _subsample(col, n))
+                colored[name] = (pts, nrm, col)
             pts, nrm = _subsample(pts, config.model_points), _subsample(nrm, config.model_points)
             self._models[name] = (pts, nrm, cKDTree(pts), (symmetries or {}).get(name))
+        self._appearance = AppearanceCheck(
+            colored, symmetries or {}, config.appearance_iterations, config.distance, config.max_rms,
+            config.appearance_margin, config.appearance_points) if config.appearance and colored else None
         #: what the last :meth:`refine` did: "refined", "rejected: ..." or "not refined: ...".
         self.last_status = ""
 
@@ -222,29 +223,6 @@ class ICPRefiner:
                              "set frame.object_name to one of them")
         return name
 
-    def _appearance_choice(self, name: str, frame: VisuoTactileFrame, cloud: np.ndarray,
-                           fit: ICPResult) -> tuple[ICPResult, str]:
-        """``fit`` or the refit of a geometrically equivalent flip of it whose colours agree better."""
-        pts, nrm, tree, symmetry = self._models[name]
-        c = self.config
-        if not c.appearance or name not in self._colored or symmetry is None or not symmetry.near_symmetric:
-            return fit, ""
-        equivalent = _flip_classes(symmetry)[0][1:]         # flips the geometry cannot tell from the identity
-        cp, cn, cc = self._colored[name]
-        best_cost, _ = appearance_cost(fit.pose, cp, cn, cc, frame)
-        if not equivalent.size or not math.isfinite(best_cost):
-            return fit, ""
-        best, note = fit, "; appearance kept the estimator's flip"
-        for f in equivalent:
-            init = np.concatenate([fit.pose[:3], quat_multiply(fit.pose[3:], f)])
-            alt = icp_point_to_plane(cloud, tree, pts, nrm, init, c.appearance_iterations, c.distance)
-            if not (alt.rms <= c.max_rms and np.all(np.isfinite(alt.pose))):
-                continue
-            cost, _ = appearance_cost(alt.pose, cp, cn, cc, frame)
-            if math.isfinite(cost) and cost < best_cost - c.appearance_margin:
-                best, best_cost, note = alt, cost, "; appearance chose another flip"
-        return best, note
-
     def refine(self, frame: VisuoTactileFrame, est: PoseEstimate) -> PoseEstimate:
         """Refine ``est`` (the base estimate of ``frame``); returns a new estimate (or ``est``)."""
         start = time.perf_counter()
@@ -269,7 +247,9 @@ class ICPRefiner:
         if not (final.rms <= c.max_rms and np.all(np.isfinite(final.pose))):
             self.last_status = f"rejected: RMS {final.rms * 1e3:.1f} mm > max_rms {c.max_rms * 1e3:.1f} mm"
             return dataclasses.replace(est, latency_ms=est.latency_ms + (time.perf_counter() - start) * 1e3)
-        final, note = self._appearance_choice(name, frame, cloud, final)
+        note = ""
+        if self._appearance is not None:
+            final, note = self._appearance.choose(name, frame, cloud, final, (pts, nrm, tree))
         ms = est.latency_ms + (time.perf_counter() - start) * 1e3
         self.last_status = "refined" + note
         return dataclasses.replace(est, position=final.pose[:3].copy(), quaternion=quat_canonical(final.pose[3:]),

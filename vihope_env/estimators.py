@@ -107,12 +107,18 @@ def _object_models(object_names: Sequence[str] | None, colors: bool = False):
     return models, symmetries
 
 
-def make_icp_tracker(object_names: Sequence[str] | None = None, config=None):
-    """A :class:`vihope.icp.ICPTracker` knowing the surface samples of the given default objects."""
+def make_icp_tracker(object_names: Sequence[str] | None = None, config=None, appearance: bool = True):
+    """A :class:`vihope.icp.ICPTracker` knowing the surface samples of the given default objects;
+    with ``appearance`` (default) the near-symmetric ones' flips are settled by their surface colours
+    (:class:`vihope.appearance.AppearanceCheck`, the ICP refiner's check with its defaults)."""
+    from vihope.appearance import AppearanceCheck
     from vihope.icp import ICPConfig, ICPTracker
 
-    models, _ = _object_models(object_names)
-    return ICPTracker(models, config or ICPConfig())
+    if not isinstance(appearance, bool):
+        raise ValueError(f"appearance must be true or false, got {appearance!r}")
+    models, symmetries = _object_models(object_names, colors=appearance)
+    check = AppearanceCheck({n: m for n, m in models.items()}, symmetries) if appearance else None
+    return ICPTracker({n: m[:2] for n, m in models.items()}, config or ICPConfig(), appearance=check)
 
 
 def make_icp_refiner(base, object_names: Sequence[str] | None = None, config=None):

@@ -148,7 +148,8 @@ def make_method(spec, object_names) -> Any:
         from vihope.icp import ICPConfig
         from vihope_env.estimators import make_icp_tracker
 
-        return make_icp_tracker(object_names, ICPConfig(**params) if params else None)
+        appearance = params.pop("appearance", True)
+        return make_icp_tracker(object_names, ICPConfig(**params) if params else None, appearance=appearance)
     if kind == "oracle":
         from vihope_env.estimators import OracleConfig, OracleEstimator
 
