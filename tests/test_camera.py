@@ -68,6 +68,30 @@ def test_camera_config_validation():
         CameraConfig(width=0)
     with pytest.raises(ValueError, match="mask_noise"):
         CameraConfig(mask_noise=2.0)
+    with pytest.raises(ValueError, match="depth_noise must be a spread"):
+        CameraConfig(depth_noise=-0.001)
+    with pytest.raises(ValueError, match="depth_noise"):
+        CameraConfig(depth_noise=float("nan"))
+    with pytest.raises(ValueError, match="depth_dropout must be a share"):
+        CameraConfig(depth_dropout=1.0)
+
+
+def test_depth_noise_grows_with_depth_squared_and_dropout_removes_returns():
+    from vihope_env.camera import corrupt_depth
+
+    depth = np.zeros((200, 400), np.float32)
+    depth[:, :200], depth[:, 200:300] = 0.5, 1.0          # a quarter of the image has no return
+    out = corrupt_depth(depth, np.random.default_rng(0), noise=0.002, dropout=0.0)
+    assert out.dtype == np.float32 and np.all(out[:, 300:] == 0) and np.all(out[:, :300] > 0)
+    assert np.std(out[:, :200] - 0.5) == pytest.approx(0.002 * 0.25, rel=0.03)   # 0.5 mm at 0.5 m
+    assert np.std(out[:, 200:300] - 1.0) == pytest.approx(0.002, rel=0.03)       # 2 mm at 1 m
+    assert abs(float(np.mean(out[:, :200] - 0.5))) < 2e-5                          # unbiased
+    dropped = corrupt_depth(depth, np.random.default_rng(1), noise=0.0, dropout=0.1)
+    lost = (dropped == 0) & (depth > 0)
+    assert lost.sum() / (depth > 0).sum() == pytest.approx(0.1, abs=0.01)
+    np.testing.assert_array_equal(dropped[~lost], depth[~lost])                     # the rest untouched
+    np.testing.assert_array_equal(corrupt_depth(depth, np.random.default_rng(2), 0.002, 0.02),
+                                  corrupt_depth(depth, np.random.default_rng(2), 0.002, 0.02))
 
 
 def _reference_object_pixels(idcolor: np.ndarray, scn: mujoco.MjvScene, is_object: np.ndarray) -> np.ndarray:

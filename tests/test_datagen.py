@@ -48,3 +48,21 @@ def test_config_validation():
         GeneratorConfig(objects=("teapot",))
     with pytest.raises(ValueError, match="frames_per_trajectory"):
         GeneratorConfig(frames_per_trajectory=0)
+    with pytest.raises(ValueError, match="depth_noise"):
+        GeneratorConfig(depth_noise=-0.002)
+    with pytest.raises(ValueError, match="depth_dropout"):
+        GeneratorConfig(depth_dropout=1.5)
+
+
+def test_sensor_noise_config_reaches_the_env_and_keeps_old_manifests_resumable():
+    from vihope_env.datagen import _make_env
+
+    exact = GeneratorConfig(objects=("banana",))
+    noisy = GeneratorConfig(objects=("banana",), depth_noise=0.002, depth_dropout=0.01)
+    assert "depth_noise" not in exact.to_dict() and "depth_dropout" not in exact.to_dict()  # as before they existed
+    assert noisy.to_dict()["depth_noise"] == 0.002 and noisy.to_dict()["depth_dropout"] == 0.01
+    env_exact, env_noisy = _make_env("banana", exact), _make_env("banana", noisy)
+    assert env_exact is not env_noisy and _make_env("banana", exact) is env_exact
+    assert env_exact.unwrapped.camera_config.depth_noise == 0.0
+    assert env_noisy.unwrapped.camera_config.depth_noise == 0.002
+    assert env_noisy.unwrapped.camera_config.depth_dropout == 0.01

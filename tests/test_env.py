@@ -170,3 +170,30 @@ def test_frame_from_obs_builds_estimator_input(env):
     assert frame.rgb.shape == obs["rgb"].shape
     with pytest.raises(KeyError, match="rgb"):
         vihope_env.frame_from_obs({"depth": obs["depth"]}, info)
+
+
+def test_depth_noise_is_seeded_and_leaves_mask_and_truth_exact():
+    """A noisy-sensor env: same seed, same noisy depth; the depth differs from the exact env's by
+    about depth_noise * z**2 where both have a return; the mask, the occlusion and the true pose
+    are the exact env's (they are computed on the exact depth)."""
+    def rollout(**kw):
+        e = gym.make("ViHOPE-InHand-v0", **FAST, **kw)
+        obs, info = e.reset(seed=4)
+        obs, _, _, _, info = e.step(np.zeros(e.action_space.shape, np.float32))
+        e.close()
+        return obs, info
+
+    exact, info_exact = rollout()
+    noisy, info_noisy = rollout(depth_noise=0.002, depth_dropout=0.05)
+    again, _ = rollout(depth_noise=0.002, depth_dropout=0.05)
+    np.testing.assert_array_equal(noisy["depth"], again["depth"])
+    np.testing.assert_array_equal(noisy["mask"], exact["mask"])
+    np.testing.assert_array_equal(info_noisy["object_pose"], info_exact["object_pose"])
+    assert info_noisy["occlusion"] == info_exact["occlusion"]
+    both = (exact["depth"] > 0) & (noisy["depth"] > 0)
+    rel = (noisy["depth"][both] - exact["depth"][both]) / exact["depth"][both] ** 2
+    assert 0.0015 < float(np.std(rel)) < 0.0025
+    lost = np.count_nonzero((exact["depth"] > 0) & (noisy["depth"] == 0)) / np.count_nonzero(exact["depth"] > 0)
+    assert 0.03 < lost < 0.07
+    with pytest.raises(ValueError, match="depth_noise"):
+        gym.make("ViHOPE-InHand-v0", depth_noise=-1.0)

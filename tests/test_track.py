@@ -68,6 +68,10 @@ def test_suite_errors(tmp_path):
     bad.write_text('name = "bad"\nseed_split = "train"\n[[methods]]\nname="o"\nkind="oracle"\n')
     with pytest.raises(ValueError, match="seed_split"):
         load_suite(str(bad))
+    bad.write_text('name = "bad"\n[env_options]\ngravity = 0\n[[methods]]\nname="o"\nkind="oracle"\n')
+    with pytest.raises(ValueError, match=r"unknown env_options \['gravity'\]; allowed"):
+        load_suite(str(bad))
+    assert load_suite("quick_sensor_noise").env_options["depth_noise"] == 0.002
 
 
 SWEEP = """

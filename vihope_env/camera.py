@@ -6,6 +6,7 @@ conversion happens once, in :func:`mujoco_to_opencv_camera`, and everything afte
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -17,6 +18,7 @@ __all__ = [
     "intrinsics_from_fovy",
     "mujoco_to_opencv_camera",
     "corrupt_mask",
+    "corrupt_depth",
 ]
 
 # Rotation taking OpenCV camera axes to MuJoCo camera axes (x same, y and z flipped).
@@ -36,6 +38,11 @@ class CameraConfig:
             frame of an erode/dilate by ``mask_noise_pixels`` and of dropping small blobs.
         mask_noise_pixels: erosion/dilation radius in pixels (>= 1).
         depth_far: depth beyond this (m) reads as 0 (no return).
+        depth_noise: imitate a depth sensor: axial Gaussian noise whose standard deviation is
+            ``depth_noise * z**2`` (m) at depth ``z`` (m), i.e. ``depth_noise`` is the spread at 1 m
+            (structured-light and stereo sensors grow quadratically with range; about 0.002 is a
+            Kinect-class sensor, 0.6-1.6 mm over this scene's 0.55-0.9 m). 0 = exact depth.
+        depth_dropout: share of the pixels with a return that read 0 (no return), each independently.
     """
 
     width: int = 128
@@ -43,6 +50,8 @@ class CameraConfig:
     mask_noise: float = 0.0
     mask_noise_pixels: int = 1
     depth_far: float = 3.0
+    depth_noise: float = 0.0
+    depth_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -55,6 +64,12 @@ class CameraConfig:
             raise ValueError(f"CameraConfig.mask_noise_pixels must be >= 1, got {self.mask_noise_pixels}")
         if self.depth_far <= 0:
             raise ValueError(f"CameraConfig.depth_far must be > 0 m, got {self.depth_far}")
+        if not (isinstance(self.depth_noise, (int, float)) and math.isfinite(self.depth_noise)
+                and 0.0 <= self.depth_noise <= 0.1):
+            raise ValueError(f"CameraConfig.depth_noise must be a spread in [0, 0.1] m at 1 m, got "
+                             f"{self.depth_noise!r}")
+        if not (isinstance(self.depth_dropout, (int, float)) and 0.0 <= self.depth_dropout < 1.0):
+            raise ValueError(f"CameraConfig.depth_dropout must be a share in [0, 1), got {self.depth_dropout!r}")
 
 
 def intrinsics_from_fovy(fovy_deg: float, width: int, height: int) -> np.ndarray:
@@ -95,6 +110,24 @@ def corrupt_mask(mask: np.ndarray, rng: np.random.Generator, prob: float, pixels
         if n > 1:
             out[labels == rng.integers(1, n + 1)] = False
     return out.astype(np.uint8)
+
+
+def corrupt_depth(depth: np.ndarray, rng: np.random.Generator, noise: float, dropout: float) -> np.ndarray:
+    """Imitate a depth sensor (see :class:`CameraConfig`): axial noise of spread ``noise * z**2``
+    (m) on every pixel with a return, and a share ``dropout`` of those pixels set to 0. Pixels
+    without a return stay 0, and no noisy value goes below 0. Returns a new float32 image."""
+    out = depth.astype(np.float32, copy=True)
+    valid = out > 0
+    n = int(np.count_nonzero(valid))
+    if n == 0:
+        return out
+    z = out[valid].astype(np.float64)
+    if noise > 0:
+        z = np.maximum(z + rng.normal(0.0, 1.0, n) * (noise * z * z), 1e-4)
+    if dropout > 0:
+        z[rng.random(n) < dropout] = 0.0
+    out[valid] = z.astype(np.float32)
+    return out
 
 
 #: geom group of collision-only geoms (invisible; never rendered).

@@ -39,6 +39,8 @@ class GeneratorConfig:
         tactile_resolution: taxels per pad side.
         image_size: (width, height) of the camera.
         mask_noise: segmentation noise of the camera (0 = exact masks).
+        depth_noise, depth_dropout: depth-sensor noise of the camera (``CameraConfig``; 0 = exact
+            depth). Left out of :meth:`to_dict` at 0, so datasets written before they existed resume.
         min_points: frames with fewer depth + tactile points are skipped (nothing to estimate from).
         base_seed: offset of every trajectory seed.
     """
@@ -53,6 +55,8 @@ class GeneratorConfig:
     tactile_resolution: int = 8
     image_size: tuple[int, int] = (128, 128)
     mask_noise: float = 0.0
+    depth_noise: float = 0.0
+    depth_dropout: float = 0.0
     min_points: int = 10
     base_seed: int = 0
 
@@ -72,6 +76,10 @@ class GeneratorConfig:
         if not 1 <= self.frames_per_trajectory <= self.n_steps + 1:
             raise ValueError(f"GeneratorConfig.frames_per_trajectory must be in [1, n_steps + 1 = "
                              f"{self.n_steps + 1}], got {self.frames_per_trajectory}")
+        from vihope_env.camera import CameraConfig
+
+        CameraConfig(mask_noise=self.mask_noise, depth_noise=self.depth_noise,   # the camera's own checks
+                     depth_dropout=self.depth_dropout)
         if self.trajectories_per_shard < 1:
             raise ValueError(f"GeneratorConfig.trajectories_per_shard must be >= 1, got "
                              f"{self.trajectories_per_shard}")
@@ -87,6 +95,9 @@ class GeneratorConfig:
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (stored in the manifest)."""
         d = dataclasses.asdict(self)
+        for key in ("depth_noise", "depth_dropout"):   # newer fields: absent at their default
+            if d[key] == 0.0:
+                del d[key]
         d["objects"] = list(self.objects)
         d["image_size"] = list(self.image_size)
         return d
@@ -160,19 +171,24 @@ def roll_trajectory(env, seed: int, config: GeneratorConfig, preprocess_config) 
     return out
 
 
-_ENV_CACHE: dict[str, Any] = {}
+_ENV_CACHE: dict[tuple, Any] = {}
 
 
 def _make_env(object_name: str, config: GeneratorConfig):
-    if object_name not in _ENV_CACHE:
+    """The process's env for ``object_name`` with ``config``'s sensor settings (made once per process
+    and setting: a cache keyed by the object alone served a second config the first one's env)."""
+    key = (object_name, config.tactile_resolution, config.image_size, config.mask_noise, config.depth_noise,
+           config.depth_dropout, config.n_steps)
+    if key not in _ENV_CACHE:
         import gymnasium as gym
         import vihope_env  # noqa: F401
 
-        _ENV_CACHE[object_name] = gym.make(
+        _ENV_CACHE[key] = gym.make(
             "ViHOPE-InHand-v0", object_name=object_name, tactile_resolution=config.tactile_resolution,
-            image_size=config.image_size, mask_noise=config.mask_noise,
-            modalities=("rgb", "depth", "mask", "tactile"), max_episode_steps=config.n_steps + 1)
-    return _ENV_CACHE[object_name]
+            image_size=config.image_size, mask_noise=config.mask_noise, depth_noise=config.depth_noise,
+            depth_dropout=config.depth_dropout, modalities=("rgb", "depth", "mask", "tactile"),
+            max_episode_steps=config.n_steps + 1)
+    return _ENV_CACHE[key]
 
 
 def _run_job(args: tuple[str, GeneratorConfig, ShardJob]) -> tuple[str, int]:

@@ -21,7 +21,7 @@ import numpy as np
 import mujoco
 
 from vihope.geometry import quat_from_rotvec, quat_multiply, quat_normalize
-from vihope_env.camera import (CameraConfig, CameraRenderer, corrupt_mask, intrinsics_from_fovy,
+from vihope_env.camera import (CameraConfig, CameraRenderer, corrupt_depth, corrupt_mask, intrinsics_from_fovy,
                                mujoco_to_opencv_camera)
 from vihope_env.config import EnvConfig
 from vihope_env.hand.constants import PAD_HALF_SIZES, PAD_NAMES
@@ -88,6 +88,8 @@ class InHandEnv(gym.Env):
         tactile_resolution, tactile_threshold: shorthands for ``tactile_config``.
         image_size: ``(width, height)`` shorthand for ``camera_config``.
         mask_noise: shorthand for ``CameraConfig.mask_noise``.
+        depth_noise, depth_dropout: shorthands for ``CameraConfig.depth_noise`` (axial spread at
+            1 m, growing with depth squared) and ``CameraConfig.depth_dropout``; 0 = exact depth.
         trajectory: "mixed" (default), "rotate", "regrasp", "static", a TrajectoryConfig, or None
             (no scripted motion: the action is a residual about the grasp and home wrist pose).
         sim_config, scene_config, camera_config, tactile_config, env_config: full configs.
@@ -108,14 +110,16 @@ class InHandEnv(gym.Env):
                  ycb_root: str | None = None, render_mode: str | None = None,
                  modalities: tuple[str, ...] | None = None, tactile_resolution: int | None = None,
                  tactile_threshold: float | None = None, image_size: tuple[int, int] | None = None,
-                 mask_noise: float | None = None, trajectory: str | TrajectoryConfig | None = "mixed",
+                 mask_noise: float | None = None, depth_noise: float | None = None,
+                 depth_dropout: float | None = None, trajectory: str | TrajectoryConfig | None = "mixed",
                  sim_config: SimConfig | None = None, scene_config: SceneConfig | None = None,
                  camera_config: CameraConfig | None = None, tactile_config: TactileConfig | None = None,
                  env_config: EnvConfig | None = None) -> None:
         self._init_kwargs = dict(object_name=object_name, object_mesh=object_mesh, ycb_root=ycb_root,
                                  render_mode=render_mode, modalities=modalities,
                                  tactile_resolution=tactile_resolution, tactile_threshold=tactile_threshold,
-                                 image_size=image_size, mask_noise=mask_noise, trajectory=trajectory,
+                                 image_size=image_size, mask_noise=mask_noise, depth_noise=depth_noise,
+                                 depth_dropout=depth_dropout, trajectory=trajectory,
                                  sim_config=sim_config, scene_config=scene_config,
                                  camera_config=camera_config, tactile_config=tactile_config,
                                  env_config=env_config)
@@ -139,10 +143,11 @@ class InHandEnv(gym.Env):
                                   **({"threshold": tactile_threshold} if tactile_threshold is not None else {})})
         self.tactile_config = tc
         cc = camera_config or CameraConfig()
-        if image_size is not None or mask_noise is not None:
+        shorthands = {k: v for k, v in (("mask_noise", mask_noise), ("depth_noise", depth_noise),
+                                        ("depth_dropout", depth_dropout)) if v is not None}
+        if image_size is not None or shorthands:
             w, h = image_size if image_size is not None else (cc.width, cc.height)
-            cc = CameraConfig(**{**cc.__dict__, "width": int(w), "height": int(h),
-                                 **({"mask_noise": mask_noise} if mask_noise is not None else {})})
+            cc = CameraConfig(**{**cc.__dict__, "width": int(w), "height": int(h), **shorthands})
         self.camera_config = cc
         self.sim_config = sim_config or SimConfig()
         self.scene_config = scene_config or SceneConfig()
@@ -288,9 +293,11 @@ class InHandEnv(gym.Env):
             for k in ("rgb", "depth", "mask"):
                 if k in imgs:
                     obs[k] = imgs[k]
-            if "mask" in obs and self.camera_config.mask_noise > 0:
-                obs["mask"] = corrupt_mask(obs["mask"], rng, self.camera_config.mask_noise,
-                                           self.camera_config.mask_noise_pixels)
+            cc = self.camera_config
+            if "mask" in obs and cc.mask_noise > 0:
+                obs["mask"] = corrupt_mask(obs["mask"], rng, cc.mask_noise, cc.mask_noise_pixels)
+            if "depth" in obs and (cc.depth_noise > 0 or cc.depth_dropout > 0):   # mask, occlusion: exact depth
+                obs["depth"] = corrupt_depth(obs["depth"], rng, cc.depth_noise, cc.depth_dropout)
             occlusion = float(imgs.get("occlusion", float("nan")))
         reading = self._tactile.measure(sim.pad_poses_world(), pose_world, world.samples,
                                         world.spec.radius)

@@ -54,7 +54,7 @@ def record_trajectories(suite, tactile_resolution: int, progress=None) -> list[R
     for name in suite.objects:
         env = gym.make(suite.env_id, object_name=name, trajectory=suite.trajectory_kind,
                        tactile_resolution=tactile_resolution, image_size=suite.image_size,
-                       max_episode_steps=suite.steps + 1)
+                       max_episode_steps=suite.steps + 1, **suite.env_options)
         zero = np.zeros(env.action_space.shape, np.float32)
         for seed in suite_seeds(suite, name):
             t0 = time.perf_counter()

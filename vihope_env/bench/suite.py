@@ -58,6 +58,8 @@ class TrackingSuite:
     methods: tuple[MethodSpec, ...]
     time_series_trajectories: int = 3
     loop_rate_steps: int = 50
+    #: extra ``gym.make`` keyword arguments of the suite's env (sensor noise), from :data:`ENV_OPTIONS`.
+    env_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.trajectories_per_object < 1:
@@ -79,7 +81,9 @@ class TrackingSuite:
 _KNOWN_KEYS = {"name", "description", "env_id", "objects", "trajectories_per_object", "steps",
                "trajectory_kind", "seed_split", "base_seed", "image_size", "tactile_resolutions",
                "tactile_point_budgets", "occlusion_bins", "methods", "time_series_trajectories",
-               "loop_rate_steps"}
+               "loop_rate_steps", "env_options"}
+#: What a suite's ``[env_options]`` table may set (``ViHOPE-InHand-v0`` keyword arguments).
+ENV_OPTIONS = ("mask_noise", "depth_noise", "depth_dropout", "tactile_threshold")
 
 
 def load_suite(name_or_path: str) -> TrackingSuite:
@@ -98,6 +102,10 @@ def load_suite(name_or_path: str) -> TrackingSuite:
     if objects == "all":
         from vihope_env.objects.ycb_catalog import default_object_names
         objects = default_object_names()
+    env_options = dict(raw.get("env_options", {}))
+    bad = sorted(set(env_options) - set(ENV_OPTIONS))
+    if bad:
+        raise ValueError(f"{path}: unknown env_options {bad}; allowed: {list(ENV_OPTIONS)}")
     methods = []
     for m in raw.get("methods", []):
         m = dict(m)
@@ -116,4 +124,4 @@ def load_suite(name_or_path: str) -> TrackingSuite:
         tactile_point_budgets=tuple(int(b) for b in raw.get("tactile_point_budgets", ())),
         occlusion_bins=tuple(float(x) for x in raw.get("occlusion_bins", (0.0, 0.25, 0.5, 0.75, 1.0))),
         methods=tuple(methods), time_series_trajectories=int(raw.get("time_series_trajectories", 3)),
-        loop_rate_steps=int(raw.get("loop_rate_steps", 50)))
+        loop_rate_steps=int(raw.get("loop_rate_steps", 50)), env_options=env_options)

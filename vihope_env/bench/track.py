@@ -86,7 +86,8 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     bar = tqdm(total=n_traj, desc="recording", disable=not progress)
     trajs = record_trajectories(suite, main_res, bar)   # the other resolutions: one at a time, in the sweep
     bar.close()
-    results: dict[str, Any] = {"suite": suite.name, "methods": {}, "skipped_methods": skipped,
+    results: dict[str, Any] = {"suite": suite.name, "env_options": dict(suite.env_options), "methods": {},
+                               "skipped_methods": skipped,
                                "filter_config": fcfg.__dict__, "trajectories": len(trajs),
                                "frames": int(sum(len(t.frames) for t in trajs)),
                                "dropped": int(sum(t.dropped for t in trajs)),
@@ -198,7 +199,8 @@ def _loop_rate(suite, methods, fcfg) -> dict[str, Any]:
         if getattr(est, "uses_ground_truth", False):
             continue
         env = ViHOPEObservation(gym.make(suite.env_id, object_name=suite.objects[0], image_size=suite.image_size,
-                                         tactile_resolution=suite.tactile_resolutions[0]), estimator=est, filter=fcfg)
+                                         tactile_resolution=suite.tactile_resolutions[0], **suite.env_options),
+                                estimator=est, filter=fcfg)
         env.reset(seed=0)
         zero = np.zeros(env.action_space.shape, np.float32)
         times = []
@@ -238,7 +240,10 @@ def render_report(results: dict[str, Any], suite) -> str:
              f"Command: `vihope-bench track --suite {suite.name}`  ",
              f"{results['trajectories']} held-out trajectories ({suite.seed_split} seeds), {results['frames']} frames, "
              f"{results['dropped']} dropped; objects: {', '.join(suite.objects)}; tactile {suite.tactile_resolutions[0]}x"
-             f"{suite.tactile_resolutions[0]}; machine: {platform.machine()}, {results['seconds']} s.", ""]
+             f"{suite.tactile_resolutions[0]}; "
+             + (f"env options: {', '.join(f'{k}={v}' for k, v in suite.env_options.items())}; "
+                if suite.env_options else "")
+             + f"machine: {platform.machine()}, {results['seconds']} s.", ""]
     if results["skipped_methods"]:
         lines += [f"Skipped (not available): {', '.join(results['skipped_methods'])}", ""]
     header = ["Method", "Filter", "Position (cm)", "Angular (deg)", "Angular sym. (deg)", "ADD (cm)", "ADD-S (cm)",

@@ -23,13 +23,17 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--frames-per-trajectory", type=int, default=None)
     g.add_argument("--tactile-resolution", type=int, default=None)
     g.add_argument("--mask-noise", type=float, default=None)
+    g.add_argument("--depth-noise", type=float, default=None,
+                   help="depth-sensor noise: axial spread (m) at 1 m, growing with depth squared")
+    g.add_argument("--depth-dropout", type=float, default=None, help="share of depth returns read as 0")
     args = parser.parse_args(argv)
 
     overrides = {k: v for k, v in dict(objects=tuple(args.objects) if args.objects else None,
                                        base_seed=args.seed,
                                        frames_per_trajectory=args.frames_per_trajectory,
                                        tactile_resolution=args.tactile_resolution,
-                                       mask_noise=args.mask_noise).items() if v is not None}
+                                       mask_noise=args.mask_noise, depth_noise=args.depth_noise,
+                                       depth_dropout=args.depth_dropout).items() if v is not None}
     config = dataclasses.replace(GeneratorConfig(), **overrides).scaled(SCALES[args.scale])
     t0 = time.perf_counter()
     counts = generate_dataset(args.out, config, workers=args.workers)
