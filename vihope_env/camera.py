@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from vihope_env.gl_backend import ensure_llvmpipe_threads
+
 __all__ = [
     "CameraConfig",
     "CameraRenderer",
@@ -164,6 +166,7 @@ class CameraRenderer:
         vis.quality.offsamples = 0          # no MSAA: the resolve dominates small CPU renders
         vis.quality.numslices = min(vis.quality.numslices, 12)
         vis.quality.numstacks = min(vis.quality.numstacks, 8)
+        ensure_llvmpipe_threads(config.width, config.height)   # small software renders: one thread is faster
         self._gl = mujoco.GLContext(config.width, config.height)
         self._gl.make_current()
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)

@@ -172,10 +172,11 @@ def run_perf(peer_python: str | None = None, steps: int = 200, repeats: int = 5)
                 os.environ.pop("VIHOPE_ENV_NUMBA", None)
             else:
                 os.environ["VIHOPE_ENV_NUMBA"] = previous
-    # Many short pairs: the host's noise is fast (per-pair ratios of 200-step blocks ranged 1.0-2.9
-    # in one run), and the median of many pairs settles where a few long blocks do not.
-    half = max(steps // 2, 1)
-    paired = measure_paired(peer_python, steps=half, peer_steps=half, repeats=3 * repeats,
+    # Many pairs: the host's noise is fast (per-pair ratios of 200-step blocks ranged 1.0-2.9 in one
+    # run), and the median of many pairs settles where a few long blocks do not. Blocks much shorter
+    # than 200 steps start each side on caches the other process has just evicted, which costs our
+    # env (its tactile lookup grids are megabytes) more than the peer.
+    paired = measure_paired(peer_python, steps=steps, peer_steps=steps, repeats=3 * repeats,
                             modalities=("tactile", "proprio"))
     if paired["available"]:
         result["peer"] = {"available": True, "steps_per_s": paired["peer_steps_per_s"],
