@@ -66,3 +66,20 @@ def test_sensor_noise_config_reaches_the_env_and_keeps_old_manifests_resumable()
     assert env_exact.unwrapped.camera_config.depth_noise == 0.0
     assert env_noisy.unwrapped.camera_config.depth_noise == 0.002
     assert env_noisy.unwrapped.camera_config.depth_dropout == 0.01
+
+
+def test_cli_writes_one_split_identical_to_the_full_datasets(tmp_path):
+    """`--splits test` writes the test shards alone, byte for byte those of the full dataset (same
+    seeds, same frames), and rejects a split it does not know."""
+    from vihope_env.cli.data import main
+
+    common = ["generate", "--objects", "gelatin_box", "--scale", "tiny", "--frames-per-trajectory", "2",
+              "--workers", "1"]
+    assert main(common + ["--out", str(tmp_path / "full")]) == 0
+    assert main(common + ["--out", str(tmp_path / "test_only"), "--splits", "test"]) == 0
+    full = {s["file"]: s["sha256"] for s in read_manifest(tmp_path / "full")["shards"]}
+    only = {s["file"]: s["sha256"] for s in read_manifest(tmp_path / "test_only")["shards"]}
+    assert only and all(f.startswith("test") for f in only)
+    assert only == {f: h for f, h in full.items() if f.startswith("test")}
+    with pytest.raises(SystemExit):
+        main(common + ["--out", str(tmp_path / "bad"), "--splits", "tset"])

@@ -26,6 +26,10 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--depth-noise", type=float, default=None,
                    help="depth-sensor noise: axial spread (m) at 1 m, growing with depth squared")
     g.add_argument("--depth-dropout", type=float, default=None, help="share of depth returns read as 0")
+    g.add_argument("--splits", default="train,val,test",
+                   help="comma-separated splits to write (e.g. 'test' for the test split alone; the others "
+                        "get no trajectories, and each written split has the same seeds and frames as in "
+                        "the full dataset)")
     args = parser.parse_args(argv)
 
     overrides = {k: v for k, v in dict(objects=tuple(args.objects) if args.objects else None,
@@ -34,7 +38,13 @@ def main(argv: list[str] | None = None) -> int:
                                        tactile_resolution=args.tactile_resolution,
                                        mask_noise=args.mask_noise, depth_noise=args.depth_noise,
                                        depth_dropout=args.depth_dropout).items() if v is not None}
+    splits = [x.strip() for x in args.splits.split(",") if x.strip()]
+    unknown = sorted(set(splits) - {"train", "val", "test"})
+    if unknown or not splits:
+        parser.error(f"--splits: expected a comma-separated subset of train,val,test, got {args.splits!r}")
     config = dataclasses.replace(GeneratorConfig(), **overrides).scaled(SCALES[args.scale])
+    config = dataclasses.replace(config, **{f"{s}_trajectories": 0 for s in ("train", "val", "test")
+                                            if s not in splits})
     t0 = time.perf_counter()
     counts = generate_dataset(args.out, config, workers=args.workers)
     counts["seconds"] = round(time.perf_counter() - t0, 1)
