@@ -103,8 +103,9 @@ def test_async_vector_env():
     vec.close()
 
 
-def test_pickle_round_trip_continues_identically():
-    e = gym.make("ViHOPE-InHand-v0", **FAST)
+@pytest.mark.parametrize("noise", [{}, {"depth_noise": 0.002, "depth_dropout": 0.02, "mask_noise": 0.5}])
+def test_pickle_round_trip_continues_identically(noise):
+    e = gym.make("ViHOPE-InHand-v0", **FAST, **noise)   # with sensor noise the RNG stream must carry over too
     e.reset(seed=5)
     zero = np.zeros(e.action_space.shape, np.float32)
     for _ in range(3):

@@ -376,14 +376,11 @@ class InHandEnv(gym.Env):
         if self._world is not None:
             key = next(k for k, w in self._worlds.items() if w is self._world)
             state["episode"] = dict(key=key, sim=self._world.sim.get_state(), step=self._step_index,
-                                    trajectory=self._trajectory)
+                                    trajectory=self._trajectory, last=(self._last_obs, self._last_info))
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__init__(**state["kwargs"])
-        if state["rng"] is not None:
-            self._np_random = np.random.Generator(np.random.PCG64())
-            self._np_random.bit_generator.state = state["rng"]
         ep = state["episode"]
         if ep is not None:
             self._world = self._world_for(ep["key"])
@@ -392,4 +389,11 @@ class InHandEnv(gym.Env):
             self._trajectory = ep["trajectory"]
             self._t_cam_world = np.linalg.inv(self.camera_pose_world())
             self._K = self.intrinsics()
-            self._observe(self._np_random)
+            # Rebuild the tactile reading; its sensor-noise draws come from a throwaway generator,
+            # and the original's last observation is restored as it was.
+            self._observe(np.random.default_rng(0))
+            if "last" in ep:
+                self._last_obs, self._last_info = ep["last"]
+        if state["rng"] is not None:   # last: nothing above may advance the episode's stream
+            self._np_random = np.random.Generator(np.random.PCG64())
+            self._np_random.bit_generator.state = state["rng"]
