@@ -64,3 +64,20 @@ def test_paired_blocks_with_the_real_peer():
     assert len(out["ratios"]) == 2 and out["ours_steps_per_s"] > 0 and out["peer_steps_per_s"] > 0
     ratios = sorted(out["ratios"])
     assert ratios[0] - 1e-3 <= out["ratio_median"] <= ratios[-1] + 1e-3   # ratios are rounded to 3 places
+
+
+def test_tactile_backends_are_paired_in_one_process():
+    from vihope_env import tactile_kernel
+    from vihope_env.bench.perf import _env_with_tactile_backend, measure_tactile_backends
+
+    if not tactile_kernel.enabled_by_default():
+        import pytest
+        pytest.skip("numba is not available here")
+    out = measure_tactile_backends(steps=3, repeats=2)
+    assert out["numba_steps_per_s"] > 0 and out["numpy_steps_per_s"] > 0 and out["numba_over_numpy_median"] > 0
+    numba_env, numpy_env = _env_with_tactile_backend(True), _env_with_tactile_backend(False)
+    numba_env.reset(seed=0)
+    numpy_env.reset(seed=0)
+    assert numba_env.unwrapped._tactile.compiled and not numpy_env.unwrapped._tactile.compiled
+    numba_env.close()
+    numpy_env.close()

@@ -25,7 +25,7 @@ import numpy as np
 
 from vihope_env import tactile_kernel
 
-__all__ = ["measure_env", "measure_paired", "run_perf"]
+__all__ = ["measure_env", "measure_paired", "measure_tactile_backends", "run_perf"]
 
 PEER_ID = "HandManipulateBlock_ContinuousTouchSensors-v1"
 
@@ -131,6 +131,46 @@ def measure_paired(python: str | None = None, steps: int = 200, peer_steps: int 
             "ratio_median": float(np.median(ratios)), "ratios": [round(float(r), 3) for r in ratios]}
 
 
+def _env_with_tactile_backend(numba: bool, **make_kwargs: Any):
+    """``ViHOPE-InHand-v0`` whose tactile sensor uses the numba (True) or numpy path; the choice is
+    read from ``VIHOPE_ENV_NUMBA`` when the env is made, which is restored afterwards."""
+    import gymnasium as gym
+    import vihope_env  # noqa: F401
+
+    previous = os.environ.get("VIHOPE_ENV_NUMBA")
+    os.environ["VIHOPE_ENV_NUMBA"] = "1" if numba else "0"
+    try:
+        env = gym.make("ViHOPE-InHand-v0", max_episode_steps=10**9, **make_kwargs)
+    finally:
+        if previous is None:
+            os.environ.pop("VIHOPE_ENV_NUMBA", None)
+        else:
+            os.environ["VIHOPE_ENV_NUMBA"] = previous
+    return env
+
+
+def measure_tactile_backends(steps: int = 200, repeats: int = 15) -> dict[str, Any]:
+    """Physics + tactile with the numba and the numpy tactile paths, in alternating blocks of one
+    process (measured a minute apart, host drift once made numpy look faster); paired medians."""
+    envs = [_env_with_tactile_backend(flag, modalities=("tactile", "proprio")) for flag in (True, False)]
+    try:
+        zero = np.zeros(envs[0].action_space.shape, np.float32)
+        for env in envs:
+            env.reset(seed=0)
+            for _ in range(10):
+                env.step(zero)
+        rates: list[list[float]] = [[], []]
+        for _ in range(repeats):
+            for env, out in zip(envs, rates):
+                out.append(_timed_block(env, zero, steps))
+    finally:
+        for env in envs:
+            env.close()
+    ratios = np.array(rates[0]) / np.array(rates[1])
+    return {"numba_steps_per_s": float(np.median(rates[0])), "numpy_steps_per_s": float(np.median(rates[1])),
+            "numba_over_numpy_median": float(np.median(ratios))}
+
+
 def measure_env(steps: int = 200, repeats: int = 5, **make_kwargs: Any) -> dict[str, float]:
     """Median env.step/s of ``ViHOPE-InHand-v0`` made with ``make_kwargs`` (zero actions)."""
     import gymnasium as gym
@@ -163,15 +203,10 @@ def run_perf(peer_python: str | None = None, steps: int = 200, repeats: int = 5)
     result["full_observation"] = measure_env(steps, repeats)
     result["tactile_backend"] = "numba" if tactile_kernel.enabled_by_default() else "numpy"
     if tactile_kernel.enabled_by_default():   # the same step with the numpy tactile path, for comparison
-        previous = os.environ.get("VIHOPE_ENV_NUMBA")
-        os.environ["VIHOPE_ENV_NUMBA"] = "0"
-        try:
-            result["physics_tactile_numpy_path"] = measure_env(steps, repeats, modalities=("tactile", "proprio"))
-        finally:
-            if previous is None:
-                os.environ.pop("VIHOPE_ENV_NUMBA", None)
-            else:
-                os.environ["VIHOPE_ENV_NUMBA"] = previous
+        backends = measure_tactile_backends(steps, 3 * repeats)
+        result["physics_tactile_numpy_path"] = {"steps_per_s": backends["numpy_steps_per_s"],
+                                                "ms_per_step": 1000.0 / backends["numpy_steps_per_s"]}
+        result["numba_vs_numpy_paired"] = backends
     # Many pairs: the host's noise is fast (per-pair ratios of 200-step blocks ranged 1.0-2.9 in one
     # run), and the median of many pairs settles where a few long blocks do not. Blocks much shorter
     # than 200 steps start each side on caches the other process has just evicted, which costs our
