@@ -68,16 +68,14 @@ def test_paired_blocks_with_the_real_peer():
 
 def test_tactile_backends_are_paired_in_one_process():
     from vihope_env import tactile_kernel
-    from vihope_env.bench.perf import _env_with_tactile_backend, measure_tactile_backends
+    from vihope_env.bench.perf import _warm_env, measure_tactile_backends
 
     if not tactile_kernel.enabled_by_default():
         import pytest
         pytest.skip("numba is not available here")
     out = measure_tactile_backends(steps=3, repeats=2)
     assert out["numba_steps_per_s"] > 0 and out["numpy_steps_per_s"] > 0 and out["numba_over_numpy_median"] > 0
-    numba_env, numpy_env = _env_with_tactile_backend(True), _env_with_tactile_backend(False)
-    numba_env.reset(seed=0)
-    numpy_env.reset(seed=0)
+    (numba_env, _), (numpy_env, _) = _warm_env(numba=True), _warm_env(numba=False)
     assert numba_env.unwrapped._tactile.compiled and not numpy_env.unwrapped._tactile.compiled
     numba_env.close()
     numpy_env.close()

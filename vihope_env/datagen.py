@@ -177,17 +177,16 @@ _ENV_CACHE: dict[tuple, Any] = {}
 def _make_env(object_name: str, config: GeneratorConfig):
     """The process's env for ``object_name`` with ``config``'s sensor settings (made once per process
     and setting: a cache keyed by the object alone served a second config the first one's env)."""
-    key = (object_name, config.tactile_resolution, config.image_size, config.mask_noise, config.depth_noise,
-           config.depth_dropout, config.n_steps)
+    kwargs = dict(object_name=object_name, tactile_resolution=config.tactile_resolution,
+                  image_size=config.image_size, mask_noise=config.mask_noise, depth_noise=config.depth_noise,
+                  depth_dropout=config.depth_dropout, modalities=("rgb", "depth", "mask", "tactile"),
+                  max_episode_steps=config.n_steps + 1)
+    key = tuple(sorted(kwargs.items()))   # everything the env is made with, and nothing else
     if key not in _ENV_CACHE:
         import gymnasium as gym
         import vihope_env  # noqa: F401
 
-        _ENV_CACHE[key] = gym.make(
-            "ViHOPE-InHand-v0", object_name=object_name, tactile_resolution=config.tactile_resolution,
-            image_size=config.image_size, mask_noise=config.mask_noise, depth_noise=config.depth_noise,
-            depth_dropout=config.depth_dropout, modalities=("rgb", "depth", "mask", "tactile"),
-            max_episode_steps=config.n_steps + 1)
+        _ENV_CACHE[key] = gym.make("ViHOPE-InHand-v0", **kwargs)
     return _ENV_CACHE[key]
 
 

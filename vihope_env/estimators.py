@@ -117,7 +117,7 @@ def make_icp_tracker(object_names: Sequence[str] | None = None, config=None, app
     if not isinstance(appearance, bool):
         raise ValueError(f"appearance must be true or false, got {appearance!r}")
     models, symmetries = _object_models(object_names, colors=appearance)
-    check = AppearanceCheck({n: m for n, m in models.items()}, symmetries) if appearance else None
+    check = AppearanceCheck(models, symmetries) if appearance else None
     return ICPTracker({n: m[:2] for n, m in models.items()}, config or ICPConfig(), appearance=check)
 
 

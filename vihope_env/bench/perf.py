@@ -104,20 +104,13 @@ def measure_paired(python: str | None = None, steps: int = 200, peer_steps: int 
 
     Returns ``{"available": False, "reason": ...}`` when the peer cannot run in ``python``.
     """
-    import gymnasium as gym
-    import vihope_env  # noqa: F401
-
     python = python or default_peer_python()
     try:
         peer = _PeerServer(python)
     except (OSError, RuntimeError, ValueError) as exc:
         return {"available": False, "reason": str(exc)}
-    env = gym.make("ViHOPE-InHand-v0", max_episode_steps=10**9, **make_kwargs)
+    env, zero = _warm_env(**make_kwargs)
     try:
-        env.reset(seed=0)
-        zero = np.zeros(env.action_space.shape, np.float32)
-        for _ in range(10):
-            env.step(zero)
         ours, theirs = [], []
         for _ in range(repeats):
             ours.append(_timed_block(env, zero, steps))
@@ -131,14 +124,19 @@ def measure_paired(python: str | None = None, steps: int = 200, peer_steps: int 
             "ratio_median": float(np.median(ratios)), "ratios": [round(float(r), 3) for r in ratios]}
 
 
-def _env_with_tactile_backend(numba: bool, **make_kwargs: Any):
-    """``ViHOPE-InHand-v0`` whose tactile sensor uses the numba (True) or numpy path; the choice is
-    read from ``VIHOPE_ENV_NUMBA`` when the env is made, which is restored afterwards."""
+def _warm_env(numba: bool | None = None, **make_kwargs: Any):
+    """``(env, zero action)``: ``ViHOPE-InHand-v0`` made with ``make_kwargs``, reset (seed 0) and
+    stepped 10 times, as every measurement here starts.
+
+    ``numba`` picks the tactile path (True: numba, False: numpy; None: the default). The choice is
+    read from ``VIHOPE_ENV_NUMBA`` when the env is made, and the variable is restored afterwards.
+    """
     import gymnasium as gym
     import vihope_env  # noqa: F401
 
     previous = os.environ.get("VIHOPE_ENV_NUMBA")
-    os.environ["VIHOPE_ENV_NUMBA"] = "1" if numba else "0"
+    if numba is not None:
+        os.environ["VIHOPE_ENV_NUMBA"] = "1" if numba else "0"
     try:
         env = gym.make("ViHOPE-InHand-v0", max_episode_steps=10**9, **make_kwargs)
     finally:
@@ -146,25 +144,24 @@ def _env_with_tactile_backend(numba: bool, **make_kwargs: Any):
             os.environ.pop("VIHOPE_ENV_NUMBA", None)
         else:
             os.environ["VIHOPE_ENV_NUMBA"] = previous
-    return env
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space.shape, np.float32)
+    for _ in range(10):
+        env.step(zero)
+    return env, zero
 
 
 def measure_tactile_backends(steps: int = 200, repeats: int = 15) -> dict[str, Any]:
     """Physics + tactile with the numba and the numpy tactile paths, in alternating blocks of one
     process (measured a minute apart, host drift once made numpy look faster); paired medians."""
-    envs = [_env_with_tactile_backend(flag, modalities=("tactile", "proprio")) for flag in (True, False)]
+    envs = [_warm_env(flag, modalities=("tactile", "proprio")) for flag in (True, False)]
     try:
-        zero = np.zeros(envs[0].action_space.shape, np.float32)
-        for env in envs:
-            env.reset(seed=0)
-            for _ in range(10):
-                env.step(zero)
         rates: list[list[float]] = [[], []]
         for _ in range(repeats):
-            for env, out in zip(envs, rates):
+            for (env, zero), out in zip(envs, rates):
                 out.append(_timed_block(env, zero, steps))
     finally:
-        for env in envs:
+        for env, _ in envs:
             env.close()
     ratios = np.array(rates[0]) / np.array(rates[1])
     return {"numba_steps_per_s": float(np.median(rates[0])), "numpy_steps_per_s": float(np.median(rates[1])),
@@ -173,14 +170,7 @@ def measure_tactile_backends(steps: int = 200, repeats: int = 15) -> dict[str, A
 
 def measure_env(steps: int = 200, repeats: int = 5, **make_kwargs: Any) -> dict[str, float]:
     """Median env.step/s of ``ViHOPE-InHand-v0`` made with ``make_kwargs`` (zero actions)."""
-    import gymnasium as gym
-    import vihope_env  # noqa: F401
-
-    env = gym.make("ViHOPE-InHand-v0", max_episode_steps=10**9, **make_kwargs)
-    env.reset(seed=0)
-    zero = np.zeros(env.action_space.shape, np.float32)
-    for _ in range(10):
-        env.step(zero)
+    env, zero = _warm_env(**make_kwargs)
     rates = [_timed_block(env, zero, steps) for _ in range(repeats)]
     env.close()
     return {"steps_per_s": float(np.median(rates)), "ms_per_step": float(1000.0 / np.median(rates))}
