@@ -5,7 +5,8 @@
 #    snapshots stage_ae.pt / stage_gan.pt; 2. ViHOPE's pose stage (on cached frozen head inputs,
 #    120 x 6,144 samples) + end-to-end stage + refit stage (fresh pose heads on the end-to-end
 #    features, 120 x 6,144 cached samples), cosine learning rates, warm-started from
-#    stage_gan.pt, and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
+#    stage_gan.pt (release 5), then release 7's image stage + cGAN + pose + end-to-end + refit
+#    stages on top of it (the shipped ViHOPE), and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
 #    the cGAN; the others: the autoencoder), so only the switched part differs; 3. the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,8 +18,14 @@ C=$R/vihope_completion
 vihope-data generate --out "$DATA" --workers 2 --seed 0
 common=(--data "$DATA" --preset default --pose-epochs 120 --e2e-epochs 10 --refit-epochs 120 --lr-schedule cosine --threads 1 --no-progress)
 vihope-train --data "$DATA" --preset default --pose-epochs 0 --e2e-epochs 0 --threads 1 --no-progress --out $C
-vihope-train "${common[@]}" --out $R/vihope_default --ae-epochs 0 --gan-epochs 0 \
-             --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
+vihope-train "${common[@]}" --out $R/vihope_r5 --ae-epochs 0 --gan-epochs 0 \
+             --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder
+# release 7: the image stage (the image encoder learns rotation from the crop through an auxiliary
+# head), then the cGAN, pose, end-to-end and refit stages again, warm-started from release 5's model
+vihope-train --data "$DATA" --preset default --threads 2 --no-progress --out $R/vihope_default --image-pose-head \
+             --ae-epochs 0 --image-epochs 40 --gan-epochs 6 --pose-epochs 120 --e2e-epochs 10 --refit-epochs 120 \
+             --lr-schedule cosine --init-from $R/vihope_r5/model.pt \
+             --init-modules encoder,decoder,generator,discriminator,image_encoder \
              --export assets/checkpoints/vihope_default.pt
 for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do
   vihope-train "${common[@]}" --out $R/$ablation --ablation $ablation --ae-epochs 0 \

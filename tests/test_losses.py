@@ -97,3 +97,15 @@ def test_symmetric_rotation_loss_hand_computed():
     assert torch.isfinite(r_est.grad).all() and float(r_est.grad.abs().sum()) > 0
     with pytest.raises(ValueError, match="sym_rotations"):
         symmetric_rotation_loss(r_true, r_true, rots[:2], axis, has_axis)
+
+
+def test_add_s_of_identical_clouds_far_from_the_camera_is_zero():
+    """ADD-S via cdist keeps its precision at 0.4 m (both clouds are moved to the true position first)."""
+    g = torch.Generator().manual_seed(0)
+    pts = (torch.rand(4, 300, 3, generator=g) - 0.5) * 0.1
+    q = torch.nn.functional.normalize(torch.randn(4, 4, generator=g), dim=1)
+    t = torch.tensor([[0.02, -0.03, 0.4]]).repeat(4, 1)
+    d = point_cloud_distances(pts, q, t, q, t, torch.ones(4, dtype=torch.bool))
+    assert float(d.max()) < 5e-6
+    shifted = point_cloud_distances(pts, q, t, q, t + torch.tensor([0.01, 0.0, 0.0]), torch.ones(4, dtype=torch.bool))
+    assert float(shifted.min()) > 1e-3                 # a real offset still counts

@@ -11,7 +11,8 @@ import torch
 from vihope.models.rotation import quat_to_matrix_torch
 
 __all__ = ["jaccard_loss", "lsgan_discriminator_loss", "lsgan_generator_loss", "point_cloud_distances",
-           "point_cloud_loss", "symmetric_rotation_loss"]
+           "point_cloud_loss", "symmetric_rotation_loss",
+           "symmetric_rotation_errors"]
 
 
 def jaccard_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
@@ -62,7 +63,10 @@ def point_cloud_distances(model_points: torch.Tensor, q_true: torch.Tensor, t_tr
     if symmetric is None or not bool(symmetric.any()):
         return add
     sym = symmetric.bool()
-    d = torch.cdist(x_true[sym], x_est[sym])                                  # (S, M, M)
+    # Distances do not change when both clouds move by -t_true; near the origin cdist's matrix-product
+    # path keeps its precision (at 0.4 m from the camera it left ~20 um between identical clouds).
+    origin = t_true[sym][:, None, :]
+    d = torch.cdist(x_true[sym] - origin, x_est[sym] - origin)                # (S, M, M)
     add_s = d.amin(dim=2).mean(dim=1)
     out = add.clone()
     out[sym] = add_s
@@ -77,7 +81,13 @@ def point_cloud_loss(model_points: torch.Tensor, q_true: torch.Tensor, t_true: t
 
 def symmetric_rotation_loss(r_est: torch.Tensor, r_true: torch.Tensor, sym_rotations: torch.Tensor,
                             sym_axis: torch.Tensor, has_axis: torch.Tensor) -> torch.Tensor:
-    """Squared Frobenius rotation error, minimised over each object's symmetries (batch mean).
+    """Batch mean of :func:`symmetric_rotation_errors`."""
+    return symmetric_rotation_errors(r_est, r_true, sym_rotations, sym_axis, has_axis).mean()
+
+
+def symmetric_rotation_errors(r_est: torch.Tensor, r_true: torch.Tensor, sym_rotations: torch.Tensor,
+                              sym_axis: torch.Tensor, has_axis: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` squared Frobenius rotation error, minimised over each object's symmetries.
 
     Per sample, the loss is ``min_k ||R_est - R_true S_k||_F^2`` over the discrete symmetries ``S_k``
     (identity included); for an object with a continuous axis ``a`` only the axis direction counts,
@@ -104,4 +114,4 @@ def symmetric_rotation_loss(r_est: torch.Tensor, r_true: torch.Tensor, sym_rotat
     true_axis = (cand @ sym_axis[:, None, :, None])[..., 0]                    # (B, K, 3)
     axis_only = 3.0 * ((est_axis[:, None] - true_axis) ** 2).sum(dim=-1)       # (B, K)
     per = torch.where(has_axis[:, None], axis_only, full)
-    return per.min(dim=1).values.mean()
+    return per.min(dim=1).values

@@ -39,17 +39,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", default=None, help="comma-separated object names to train on (held-out split)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out after its last complete epoch")
     p.add_argument("--seed", type=int, default=None, help="training seed (default: the preset's, 0)")
-    for stage in ("ae", "gan", "pose", "e2e", "refit"):
+    for stage in ("ae", "image", "gan", "pose", "e2e", "refit"):
         p.add_argument(f"--{stage}-epochs", type=int, default=None, help=f"override the {stage} stage's epochs")
     p.add_argument("--rotation-weight", type=float, default=None,
                    help="weight of the auxiliary symmetric rotation loss (default: the preset's; paper: 0)")
+    p.add_argument("--roll-deg", type=float, default=None,
+                   help="roll augmentation: turn each training scene about the optical axis by up to this many "
+                        "degrees (0-180; default: the preset's, 0 = off)")
+    p.add_argument("--roll-copies", type=int, default=None,
+                   help="rolled copies of the train split in the cached heads-only stages (needs --roll-deg > 0)")
     p.add_argument("--no-head-standardization", action="store_true",
                    help="do not z-score the pose heads' metric inputs (mu^p, sigma^p) at the start of the pose stage")
     p.add_argument("--no-frozen-feature-standardization", action="store_true",
                    help="in ViHOPE's refit stage z-score only mu^p, sigma^p, not the frozen latents and image feature")
     p.add_argument("--no-feature-cache", action="store_true",
                    help="run the pose stage on the full network each step instead of on cached frozen head inputs")
-    for stage in ("ae", "gan", "pose", "e2e"):
+    p.add_argument("--image-pose-head", action="store_true",
+                   help="ViHOPE with the auxiliary image rotation head that the image stage (--image-epochs) trains")
+    p.add_argument("--rotation-hypotheses", type=int, default=1,
+                   help="rotation hypotheses of the pose heads, each with a score (default 1, the paper's)")
+    for stage in ("ae", "image", "gan", "pose", "e2e"):
         p.add_argument(f"--lr-{stage}", type=float, default=None,
                        help=f"Adam learning rate of the {stage} stage (default: the preset's)")
     p.add_argument("--lr-schedule", default=None, choices=LR_SCHEDULES,
@@ -72,9 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     overrides = {k: v for k, v in {"ae_epochs": args.ae_epochs, "gan_epochs": args.gan_epochs,
                                    "pose_epochs": args.pose_epochs, "e2e_epochs": args.e2e_epochs,
-                                   "refit_epochs": args.refit_epochs,
+                                   "refit_epochs": args.refit_epochs, "image_epochs": args.image_epochs,
+                                   "lr_image": args.lr_image,
                                    "batch_size": args.batch_size, "samples_per_epoch": args.samples_per_epoch,
                                    "seed": args.seed, "rotation_weight": args.rotation_weight,
+                                   "roll_deg": args.roll_deg, "roll_copies": args.roll_copies,
                                    "lr_schedule": args.lr_schedule, "lr_ae": args.lr_ae, "lr_gan": args.lr_gan,
                                    "lr_pose": args.lr_pose, "lr_e2e": args.lr_e2e}.items()
                  if v is not None}
@@ -87,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         train_config = preset(args.preset, **overrides)
         model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,
+                                   image_pose_head=args.image_pose_head, rotation_hypotheses=args.rotation_hypotheses,
                                    **{a: True for a in args.ablation})
         objects = None if args.objects is None else [o.strip() for o in args.objects.split(",") if o.strip()]
         trainer = Trainer(model_config, train_config, args.data, args.out, objects=objects,

@@ -23,7 +23,10 @@ from dataclasses import dataclass, field
 
 from vihope.voxels import VoxelConfig
 
-__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS"]
+__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES"]
+
+#: Most rotation hypotheses a pose head may have (``ModelConfig.rotation_hypotheses``).
+MAX_HYPOTHESES = 8
 
 MODEL_KINDS = ("vihope", "vita", "densefusion", "voxel_cnn")
 ABLATIONS = ("no_shape_completion", "no_vis_gan", "no_vis_mlp", "no_tactile", "no_point_cloud")
@@ -47,10 +50,17 @@ class ModelConfig:
             halves the grid, so ``len(ae_channels) <= log2(resolution) - 1``.
         image_channels: channels of the image encoder's stem and its three residual stages.
         image_dropout: dropout on ``f_i`` during training, in [0, 1).
+        image_pose_head: give ViHOPE an auxiliary rotation head on ``f_i`` (a small MLP, trained in
+            the ``image`` stage only and unused at inference; not in the paper), so the from-scratch
+            image encoder learns what the paper's ImageNet-pretrained one brings: which side of the
+            object faces the camera.
         gan_hidden: hidden width of the generator and discriminator MLPs.
         head_hidden: hidden layers of both pose MLPs (paper: 512, 256, 32; outputs 3 and 4).
         rotation_representation: what ``T^r`` regresses: "6d" (default, continuous; see
             :mod:`vihope.models.pose_heads` for why) or "quaternion" (the paper's).
+        rotation_hypotheses: rotations ``T^r`` outputs, each with a score (1 = the paper's one
+            rotation; more let near-symmetric objects' two poses be told apart: see
+            :mod:`vihope.models.pose_heads`).
         point_feature_dim: per-point feature width of the point baselines.
         point_samples: points of the partial cloud the point baselines embed (evenly spaced over
             the valid points, so inference is deterministic).
@@ -70,9 +80,11 @@ class ModelConfig:
     ae_channels: tuple[int, ...] = (8, 16, 32, 64)
     image_channels: tuple[int, int, int, int] = (16, 32, 64, 128)
     image_dropout: float = 0.2
+    image_pose_head: bool = False
     gan_hidden: int = 256
     head_hidden: tuple[int, ...] = (512, 256, 32)
     rotation_representation: str = "6d"
+    rotation_hypotheses: int = 1
     point_feature_dim: int = 128
     point_samples: int = 256
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
@@ -88,11 +100,14 @@ class ModelConfig:
             raise ValueError(f"ablations {ABLATIONS[:3]} apply to kind 'vihope' only, got kind {self.kind!r}")
         if self.no_tactile and self.no_point_cloud:
             raise ValueError("no_tactile and no_point_cloud together leave no points; choose at most one")
+        if self.image_pose_head and self.kind != "vihope":
+            raise ValueError(f"ModelConfig.image_pose_head is for ViHOPE (kind 'vihope'), got kind {self.kind!r}")
         if self.kind == "densefusion" and self.no_point_cloud:
             raise ValueError("densefusion uses RGB + depth; no_point_cloud leaves it without points")
         if self.rotation_representation not in ("6d", "quaternion"):
             raise ValueError(f"ModelConfig.rotation_representation must be '6d' or 'quaternion', "
                              f"got {self.rotation_representation!r}")
+        _positive_int("rotation_hypotheses", self.rotation_hypotheses, 1, MAX_HYPOTHESES)
         _positive_int("latent_dim", self.latent_dim)
         _positive_int("image_feature_dim", self.image_feature_dim)
         _positive_int("gan_hidden", self.gan_hidden)

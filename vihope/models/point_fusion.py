@@ -21,7 +21,7 @@ from torch.nn import functional as F
 from vihope.models.config import ModelConfig
 from vihope.models.image_encoder import build_image_encoder
 from vihope.models.inputs import image_tensor, partial_cloud
-from vihope.models.pose_heads import PoseHeads
+from vihope.models.pose_heads import PoseHeads, head_outputs
 
 __all__ = ["PointFusionNet", "project_to_crop", "even_point_subset"]
 
@@ -74,7 +74,8 @@ class PointFusionNet(nn.Module):
         self.point_mlp1 = _pointwise([4, 64, pf])
         fused_in = pf + (self.image_encoder.map_channels if self.dense else 0)
         self.point_mlp2 = _pointwise([fused_in + pf + config.image_feature_dim, 128, 128])
-        self.heads = PoseHeads(128 + config.image_feature_dim + 4, config.head_hidden, config.rotation_representation)
+        self.heads = PoseHeads(128 + config.image_feature_dim + 4, config.head_hidden, config.rotation_representation,
+                               config.rotation_hypotheses)
 
     @property
     def head_geometry_columns(self) -> tuple[int, int]:
@@ -102,6 +103,5 @@ class PointFusionNet(nn.Module):
         per_point += [glob[..., None].expand(-1, -1, n), f_i[..., None].expand(-1, -1, n)]
         fused = _masked_max(self.point_mlp2(torch.cat(per_point, dim=1)), valid)
         feats = torch.cat([fused, f_i, cloud.mu, cloud.sigma[:, None]], dim=1)
-        position, quaternion = self.heads(feats, cloud.mu, cloud.sigma)
-        return {"position": position, "quaternion": quaternion, "image_feature": f_i,
+        return {**head_outputs(self.heads, feats, cloud.mu, cloud.sigma), "image_feature": f_i,
                 "mu": cloud.mu, "sigma": cloud.sigma, "usable": cloud.usable}

@@ -24,6 +24,14 @@ the baselines' ``direct`` stage the learned features can be an untrained network
 baselines' encoders), and rescaling them would amplify every later change, so only the metric
 columns are z-scored there. The buffers default to the identity,
 which is also what checkpoints written before they existed load with.
+
+Rotation hypotheses (``ModelConfig.rotation_hypotheses``, not in the paper; 1 = the paper's single
+output): ``T^r`` outputs ``M`` rotations and ``M`` scores. A near-symmetric object (the mustard
+bottle turned 180 deg about its axis, the scissors flipped over) has two poses that fit its shape;
+one regression trained on both regresses their mean, which is neither. With ``M`` hypotheses each
+can settle on one mode, trained winner-takes-all (:func:`vihope.train.stages.pose_loss`), and
+the scores, trained to name the winner, pick one from what the image shows (the label side). The
+forward pass returns the best-scored hypothesis; :meth:`PoseHeads.outputs` gives all of them.
 """
 
 from __future__ import annotations
@@ -31,9 +39,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from vihope.models.config import MAX_HYPOTHESES
 from vihope.models.rotation import matrix_to_quat_torch, normalize_quat_torch, rotation_6d_to_matrix
 
-__all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS", "MIN_FEATURE_STD"]
+__all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS", "MIN_FEATURE_STD", "head_outputs"]
 
 ROTATION_REPRESENTATIONS = ("6d", "quaternion")
 
@@ -54,26 +63,46 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-class PoseHeads(nn.Module):
-    """``(features (B, D), mu (B, 3), sigma (B,)) -> (position (B, 3) m, quaternion (B, 4) unit)``."""
+#: Initial outputs of hypotheses 2.. (turned 180 deg about x: the rotation's second and third columns flip).
+_FLIPPED = {"6d": (1.0, 0.0, 0.0, 0.0, -1.0, 0.0), "quaternion": (0.0, 1.0, 0.0, 0.0)}
 
-    def __init__(self, in_dim: int, hidden: tuple[int, ...], rotation_representation: str = "6d") -> None:
+
+
+class PoseHeads(nn.Module):
+    """``(features (B, D), mu (B, 3), sigma (B,)) -> (position (B, 3) m, quaternion (B, 4) unit)``.
+
+    Args:
+        in_dim: feature width D. hidden: hidden widths of both MLPs.
+        rotation_representation: "6d" or "quaternion".
+        hypotheses: rotation hypotheses ``M`` (1 = one rotation, no scores; see the module docstring).
+    """
+
+    def __init__(self, in_dim: int, hidden: tuple[int, ...], rotation_representation: str = "6d",
+                 hypotheses: int = 1) -> None:
         super().__init__()
         if rotation_representation not in ROTATION_REPRESENTATIONS:
             raise ValueError(f"rotation_representation must be one of {ROTATION_REPRESENTATIONS}, "
                              f"got {rotation_representation!r}")
+        if isinstance(hypotheses, bool) or not isinstance(hypotheses, int) or not 1 <= hypotheses <= MAX_HYPOTHESES:
+            raise ValueError(f"hypotheses must be an integer in [1, {MAX_HYPOTHESES}], got {hypotheses!r}")
         self.in_dim = in_dim
         self.register_buffer("input_mean", torch.zeros(in_dim))
         self.register_buffer("input_std", torch.ones(in_dim))
         self.representation = rotation_representation
+        self.hypotheses = hypotheses
+        self._width = len(_IDENTITY[rotation_representation])
         self.translation = mlp(in_dim, hidden, 3)
-        self.rotation = mlp(in_dim, hidden, len(_IDENTITY[rotation_representation]))
+        self.rotation = mlp(in_dim, hidden, hypotheses * self._width + (hypotheses if hypotheses > 1 else 0))
         self._init_outputs()
 
     @torch.no_grad()
     def _init_outputs(self) -> None:
-        """Start at the identity rotation and a zero translation residual."""
-        self.rotation[-1].bias.copy_(torch.tensor(_IDENTITY[self.representation]))
+        """Start at the identity rotation (later hypotheses: turned 180 deg about x, so they differ from
+        the first), equal scores, and a zero translation residual."""
+        bias = [_IDENTITY[self.representation]] + [_FLIPPED[self.representation]] * (self.hypotheses - 1)
+        init = torch.tensor([v for b in bias for v in b])
+        self.rotation[-1].bias.zero_()
+        self.rotation[-1].bias[:init.numel()].copy_(init)
         self.translation[-1].weight.mul_(0.1)
         self.translation[-1].bias.zero_()
 
@@ -123,12 +152,38 @@ class PoseHeads(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                                       error_msgs)
 
-    def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``(position (B, 3) m, quaternions (B, M, 4) unit, scores (B, M) logits or None when M = 1)``."""
         if features.ndim != 2 or features.shape[1] != self.in_dim:
             raise ValueError(f"PoseHeads expects (B, {self.in_dim}) features, got {tuple(features.shape)}")
         features = (features - self.input_mean) / self.input_std
         position = mu + sigma[:, None] * self.translation(features)
-        r = self.rotation(features)
+        out = self.rotation(features)
+        m, w = self.hypotheses, self._width
+        r = out[:, :m * w].reshape(-1, m, w)
+        scores = out[:, m * w:] if m > 1 else None
         if self.representation == "quaternion":
-            return position, normalize_quat_torch(r)
-        return position, matrix_to_quat_torch(rotation_6d_to_matrix(r))
+            quats = normalize_quat_torch(r)
+        else:
+            quats = matrix_to_quat_torch(rotation_6d_to_matrix(r.reshape(-1, w))).reshape(-1, m, 4)
+        return position, quats, scores
+
+    def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False
+                ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
+        """``(position, quaternion)`` of the best-scored hypothesis, or with ``all_hypotheses`` the
+        dict of :func:`head_outputs`."""
+        position, quats, scores = self.outputs(features, mu, sigma)
+        if scores is None:
+            out = {"position": position, "quaternion": quats[:, 0]}
+        else:
+            best = quats[torch.arange(quats.shape[0], device=quats.device), scores.argmax(dim=1)]
+            out = {"position": position, "quaternion": best, "quaternions": quats, "rotation_scores": scores}
+        return out if all_hypotheses else (out["position"], out["quaternion"])
+
+
+def head_outputs(heads: PoseHeads, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+                 ) -> dict[str, torch.Tensor]:
+    """``position (B, 3)``, ``quaternion (B, 4)`` (the best-scored hypothesis) and, with more than one
+    hypothesis, ``quaternions (B, M, 4)`` and ``rotation_scores (B, M)`` (logits) of ``heads``."""
+    return heads(features, mu, sigma, all_hypotheses=True)

@@ -15,7 +15,8 @@ from vihope.models.config import ModelConfig
 from vihope.models.gan import LatentDiscriminator, LatentGenerator
 from vihope.models.image_encoder import build_image_encoder
 from vihope.models.inputs import image_tensor, partial_cloud
-from vihope.models.pose_heads import PoseHeads
+from vihope.models.rotation import rotation_6d_to_matrix
+from vihope.models.pose_heads import PoseHeads, head_outputs, mlp
 
 __all__ = ["ViHOPENet"]
 
@@ -24,6 +25,7 @@ class ViHOPENet(nn.Module):
     """ViHOPE: shape completion in latent space + pose MLPs. Outputs are dicts of tensors.
 
     Output keys of :meth:`forward`: ``position (B,3)`` m, ``quaternion (B,4)`` unit wxyz,
+    ``quaternions (B,M,4)`` and ``rotation_scores (B,M)`` (with M > 1 rotation hypotheses),
     ``voxel_logits (B,R,R,R)`` (when ``decode``), ``latent (B,L)`` = l̂^c, ``latent_partial (B,L)``,
     ``image_feature (B,F)``, ``mu (B,3)``, ``sigma (B,)``, ``usable (B,)`` bool.
     """
@@ -41,8 +43,17 @@ class ViHOPENet(nn.Module):
         cond = 0 if config.no_vis_gan else config.image_feature_dim
         self.generator = LatentGenerator(lat, cond, config.gan_hidden)
         self.discriminator = LatentDiscriminator(lat, cond, config.gan_hidden)
+        if config.image_pose_head:   # the image stage's auxiliary head: f_i -> 6-D rotation
+            self.image_pose_head = mlp(config.image_feature_dim, (256,), 6)
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
-        self.heads = PoseHeads(2 * lat + f_dim + 4, config.head_hidden, config.rotation_representation)
+        self.heads = PoseHeads(2 * lat + f_dim + 4, config.head_hidden, config.rotation_representation,
+                               config.rotation_hypotheses)
+
+    def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""
+        if not self.config.image_pose_head:
+            raise ValueError("this ViHOPE has no image pose head; build it with ModelConfig(image_pose_head=True)")
+        return rotation_6d_to_matrix(self.image_pose_head(self.image_encoder(image_tensor(batch["rgb_crop"]))))
 
     def gan_condition(self, image_feature: torch.Tensor) -> torch.Tensor | None:
         """The cGAN's condition: ``f_i``, or None for No-Vis-GAN."""
@@ -81,11 +92,14 @@ class ViHOPENet(nn.Module):
         """Pose heads on :meth:`head_features`: ``(position (B, 3) m, quaternion (B, 4))``."""
         return self.heads(self.head_features(latent, enc), enc["mu"], enc["sigma"])
 
+    def pose_outputs(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """:func:`head_outputs` of the pose heads on :meth:`head_features` (every hypothesis, for the losses)."""
+        return head_outputs(self.heads, self.head_features(latent, enc), enc["mu"], enc["sigma"])
+
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = True) -> dict[str, torch.Tensor]:
         enc = self.encode_inputs(batch)
         latent = self.complete(enc["latent_partial"], enc["image_feature"])
-        position, quaternion = self.pose(latent, enc)
-        out = {**enc, "latent": latent, "position": position, "quaternion": quaternion}
+        out = {**enc, "latent": latent, **self.pose_outputs(latent, enc)}
         if decode:
             out["voxel_logits"] = self.decoder(latent)
         return out

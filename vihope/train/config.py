@@ -45,6 +45,10 @@ class TrainConfig:
 
     Attributes:
         ae_epochs, gan_epochs, pose_epochs, e2e_epochs: epochs of the four stages (0 skips one).
+        image_epochs: epochs of ViHOPE's ``image`` stage (not in the paper; 0 = off): after the
+            autoencoder and before the cGAN, the image encoder alone learns to read the object's
+            rotation from the RGB crop through the auxiliary head of ``ModelConfig.image_pose_head``
+            (symmetric rotation loss; lr ``lr_image``).
         refit_epochs: epochs of the ``refit`` stage after them (fresh pose heads on the final
             frozen features, lr ``lr_pose``; ViHOPE and its ablations only; 0 = off).
         lr_ae, lr_gan, lr_pose, lr_e2e: Adam learning rates of the stages.
@@ -71,6 +75,18 @@ class TrainConfig:
             2.5x cheaper per sample; no image augmentation in that stage).
         lr_schedule: "constant" (each stage at its learning rate) or "cosine" (each stage decays
             from its learning rate to 0 over its epochs, half a cosine, set per epoch).
+        hypothesis_weight: weight of the cross-entropy that trains the scores of rotation
+            hypotheses (``ModelConfig.rotation_hypotheses > 1``; see :func:`vihope.train.stages.pose_loss`).
+        hypothesis_relax: share of the mean loss over all hypotheses mixed into the winner's, in
+            [0, 1) (0 = pure winner-takes-all).
+        roll_deg: the roll augmentation (:mod:`vihope.train.roll_augment`; not in the paper): each
+            training sample's scene turned about the camera's optical axis by an angle uniform in
+            ``[-roll_deg, roll_deg]`` degrees, drawn per sample and step in every stage that reads
+            poses or images (not the autoencoder's, whose shapes are randomly rotated anyway);
+            0 = off.
+        roll_copies: in cached heads-only stages (``pose``, ``refit``), rolled copies of the train
+            split added to the cache (each sample turned once more by a fresh angle; the cache then
+            holds ``1 + roll_copies`` times the split); needs ``roll_deg > 0``.
         seed: seeds the torch.Generator behind every random draw of training (and the model init).
         max_target_points: cap on object samples for the voxel targets (None = all).
     """
@@ -79,11 +95,13 @@ class TrainConfig:
     gan_epochs: int = 6
     pose_epochs: int = 6
     e2e_epochs: int = 6
+    image_epochs: int = 0
     refit_epochs: int = 0
     lr_ae: float = 1e-3
     lr_gan: float = 5e-4
     lr_pose: float = 1e-3
     lr_e2e: float = 5e-5
+    lr_image: float = 1e-3
     alpha: float = 30.0
     beta: float = 5000.0
     rotation_weight: float = 0.0
@@ -98,13 +116,17 @@ class TrainConfig:
     standardize_frozen_features: bool = True
     cache_pose_features: bool = True
     lr_schedule: str = "constant"
+    hypothesis_weight: float = 10.0
+    hypothesis_relax: float = 0.05
+    roll_deg: float = 0.0
+    roll_copies: int = 0
     seed: int = 0
     max_target_points: int | None = None
 
     def __post_init__(self) -> None:
-        for name in ("ae_epochs", "gan_epochs", "pose_epochs", "e2e_epochs", "refit_epochs"):
+        for name in ("ae_epochs", "gan_epochs", "pose_epochs", "e2e_epochs", "refit_epochs", "image_epochs"):
             _int_in(name, getattr(self, name), 0, 100_000)
-        for name in ("lr_ae", "lr_gan", "lr_pose", "lr_e2e"):
+        for name in ("lr_ae", "lr_gan", "lr_pose", "lr_e2e", "lr_image"):
             _float_in(name, getattr(self, name), 1e-9, 1.0)
         _float_in("alpha", self.alpha, 0.0, 1e6)
         _float_in("beta", self.beta, 0.0, 1e7)
@@ -122,6 +144,13 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be a bool, got {getattr(self, name)!r}")
         _float_in("jitter", self.jitter, 0.0, 0.99)
         _float_in("blur_prob", self.blur_prob, 0.0, 1.0)
+        _float_in("hypothesis_weight", self.hypothesis_weight, 0.0, 1e6)
+        _float_in("hypothesis_relax", self.hypothesis_relax, 0.0, 0.99)
+        _float_in("roll_deg", self.roll_deg, 0.0, 180.0)
+        _int_in("roll_copies", self.roll_copies, 0, 64)
+        if self.roll_copies > 0 and self.roll_deg == 0:
+            raise ValueError(f"TrainConfig.roll_copies is {self.roll_copies} but roll_deg is 0: rolled copies need "
+                             "a roll range; set roll_deg > 0 or roll_copies = 0")
         _int_in("seed", self.seed, 0, 2 ** 63 - 1)
         if self.max_target_points is not None:
             _int_in("max_target_points", self.max_target_points, 100, 10 ** 8)

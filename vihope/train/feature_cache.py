@@ -17,7 +17,8 @@ completion path is frozen, so they cannot change).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -25,6 +26,7 @@ from torch import nn
 
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.library import ObjectLibrary
+from vihope.models.pose_heads import head_outputs
 from vihope.train.config import TrainConfig
 from vihope.train.stages import pose_loss
 from vihope.train.validate import mean_scores, score_predictions
@@ -51,6 +53,11 @@ class HeadFeatureCache:
     def __len__(self) -> int:
         return int(self.features.shape[0])
 
+    @staticmethod
+    def concat(caches: "Sequence[HeadFeatureCache]") -> "HeadFeatureCache":
+        """The rows of several caches, in order."""
+        return HeadFeatureCache(*(torch.cat([getattr(c, f.name) for c in caches]) for f in fields(HeadFeatureCache)))
+
     def batch(self, indices: torch.Tensor) -> dict[str, torch.Tensor]:
         """Rows ``indices`` as the keys the pose loss reads (``pose``, ``object_id``) plus the heads' inputs."""
         return {"features": self.features[indices], "mu": self.mu[indices], "sigma": self.sigma[indices],
@@ -64,9 +71,13 @@ def supports_feature_cache(model: nn.Module) -> bool:
 
 @torch.no_grad()
 def head_feature_cache(model: nn.Module, dataset: VisuoTactileDataset, batch_size: int = 128,
-                       max_samples: int | None = None) -> HeadFeatureCache:
+                       max_samples: int | None = None,
+                       transform: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None
+                       ) -> HeadFeatureCache:
     """The heads' inputs for the first ``max_samples`` (None = all) samples of ``dataset``, with the
-    model in eval mode (its train/eval flags are restored afterwards)."""
+    model in eval mode (its train/eval flags are restored afterwards). ``transform`` (None = none)
+    maps each batch before the forward pass (an augmentation: the cached pose is the transformed
+    batch's)."""
     if not supports_feature_cache(model):
         raise ValueError(f"{type(model).__name__} has no frozen-input/pose-head split to cache")
     if batch_size < 1:
@@ -78,6 +89,8 @@ def head_feature_cache(model: nn.Module, dataset: VisuoTactileDataset, batch_siz
     try:
         for s in range(0, n, batch_size):
             batch = dataset.batch(np.arange(s, min(s + batch_size, n)))
+            if transform is not None:
+                batch = transform(batch)
             enc = model.encode_inputs(batch)
             latent = model.complete(enc["latent_partial"], enc["image_feature"])
             cols["features"].append(model.head_features(latent, enc).float())
@@ -95,8 +108,8 @@ def cached_pose_step(model: nn.Module, batch: dict[str, torch.Tensor], opt: torc
                      library: ObjectLibrary, tc: TrainConfig, generator: torch.Generator) -> dict[str, float]:
     """One optimisation step of the pose heads on a :meth:`HeadFeatureCache.batch` (same loss as the
     uncached ``pose`` stage)."""
-    position, quaternion = model.heads(batch["features"], batch["mu"], batch["sigma"])
-    loss, point = pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+    out = head_outputs(model.heads, batch["features"], batch["mu"], batch["sigma"])
+    loss, point = pose_loss(out, batch, library, tc, generator)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()

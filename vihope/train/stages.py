@@ -1,6 +1,8 @@
 """The training stages: which modules learn, their optimisers, and one optimisation step each.
 
 ViHOPE (paper Sec. III-B): ``ae`` (E_AE + D_AE, Jaccard on randomly rotated complete shapes),
+optionally ``image`` (not in the paper: FE_I + an auxiliary rotation head, symmetric rotation loss
+on the crop alone),
 ``gan`` (G + F + FE_I with E/D frozen; LSGAN + alpha * Jaccard), ``pose`` (T^t + T^r with the
 completion frozen; beta * point-cloud loss), ``e2e`` (G + F + FE_I + heads, E/D still frozen;
 LSGAN + alpha * Jaccard + beta * point-cloud loss; every pose loss adds ``rotation_weight`` times the
@@ -15,11 +17,12 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from vihope.data.library import ObjectLibrary
 from vihope.data.targets import random_rotation_voxels
-from vihope.losses import (jaccard_loss, lsgan_discriminator_loss, lsgan_generator_loss, point_cloud_loss,
-                           symmetric_rotation_loss)
+from vihope.losses import (jaccard_loss, lsgan_discriminator_loss, lsgan_generator_loss, point_cloud_distances,
+                           symmetric_rotation_errors)
 from vihope.models import ModelConfig
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import TrainConfig
@@ -45,6 +48,11 @@ def plan_stages(model_config: ModelConfig, tc: TrainConfig) -> list[Stage]:
     kind = model_config.kind
     if kind == "vihope":
         stages = [Stage("ae", tc.ae_epochs, tc.lr_ae)]
+        if tc.image_epochs > 0:
+            if not model_config.image_pose_head:
+                raise ValueError(f"TrainConfig.image_epochs is {tc.image_epochs} but the model has no image pose head; "
+                                 "build it with ModelConfig(image_pose_head=True) (--image-pose-head) or set 0")
+            stages.append(Stage("image", tc.image_epochs, tc.lr_image))
         if not model_config.no_shape_completion:
             stages.append(Stage("gan", tc.gan_epochs, tc.lr_gan))
         stages += [Stage("pose", tc.pose_epochs, tc.lr_pose), Stage("e2e", tc.e2e_epochs, tc.lr_e2e),
@@ -65,6 +73,8 @@ def _trainable(model: nn.Module, stage: str) -> tuple[list[nn.Module], list[nn.M
     adversarial = not model.config.no_shape_completion
     if stage == "ae":
         return [model.encoder, model.decoder], []
+    if stage == "image":
+        return [model.image_encoder, model.image_pose_head], []
     if stage == "gan":
         return [model.generator, model.image_encoder], [model.discriminator]
     if stage in HEAD_STAGES:
@@ -94,20 +104,38 @@ def configure_stage(model: nn.Module, stage: Stage) -> dict[str, torch.optim.Opt
 
 def pose_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], library: ObjectLibrary,
                tc: TrainConfig, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(weighted total, point-cloud term in metres)``: ``beta * point + rotation_weight * rotation``."""
+    """``(weighted total, point-cloud term in metres)``: ``beta * point + rotation_weight * rotation``.
+
+    With rotation hypotheses (``out`` has ``quaternions (B, M, 4)`` and ``rotation_scores (B, M)``),
+    each sample's loss is that of its best hypothesis (winner takes all), relaxed by
+    ``hypothesis_relax`` times the mean over all of them (so none is left untrained), plus
+    ``hypothesis_weight`` times the cross-entropy of the scores against the winner; the point term
+    reported is the winner's.
+    """
     oid = batch["object_id"].long()
     m = library.model_points.shape[1]
     sel = torch.randperm(m, generator=generator)[:min(tc.loss_points, m)]
     pts = library.model_points[oid][:, sel]
     pose = batch["pose"].float()
-    point = point_cloud_loss(pts, pose[:, 3:], pose[:, :3], out["quaternion"], out["position"], library.use_add_s[oid])
-    total = tc.beta * point
+    quats = out.get("quaternions")
+    k = 1 if quats is None else quats.shape[1]
+    q_est = out["quaternion"][:, None] if quats is None else quats
+    rep = (lambda x: x) if k == 1 else (lambda x: x.repeat_interleave(k, dim=0))
+    point = point_cloud_distances(rep(pts), rep(pose[:, 3:]), rep(pose[:, :3]), q_est.reshape(-1, 4),
+                                  rep(out["position"]), rep(library.use_add_s[oid])).reshape(-1, k)
+    per = tc.beta * point
     if tc.rotation_weight > 0:
-        rot = symmetric_rotation_loss(quat_to_matrix_torch(out["quaternion"]), quat_to_matrix_torch(pose[:, 3:]),
-                                      library.symmetry_rotations[oid], library.symmetry_axis[oid],
-                                      library.has_symmetry_axis[oid])
-        total = total + tc.rotation_weight * rot
-    return total, point
+        rot = symmetric_rotation_errors(quat_to_matrix_torch(q_est.reshape(-1, 4)), rep(quat_to_matrix_torch(pose[:, 3:])),
+                                        rep(library.symmetry_rotations[oid]), rep(library.symmetry_axis[oid]),
+                                        rep(library.has_symmetry_axis[oid]))
+        per = per + tc.rotation_weight * rot.reshape(-1, k)
+    if k == 1:
+        return per.mean(), point.mean()
+    best = per.detach().argmin(dim=1)
+    win = per.gather(1, best[:, None])[:, 0]
+    total = ((1.0 - tc.hypothesis_relax) * win + tc.hypothesis_relax * per.mean(dim=1)).mean()
+    total = total + tc.hypothesis_weight * F.cross_entropy(out["rotation_scores"], best)
+    return total, point.gather(1, best[:, None]).mean()
 
 
 def _step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -127,6 +155,13 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         loss = jaccard_loss(torch.sigmoid(model.decoder(model.encoder(target))), target)
         _step(opts["g"], loss)
         return {"loss": loss.item(), "jaccard": loss.item()}
+    if stage == "image":
+        oid = batch["object_id"].long()
+        loss = symmetric_rotation_errors(model.image_rotation(batch), quat_to_matrix_torch(batch["pose"][:, 3:].float()),
+                                         library.symmetry_rotations[oid], library.symmetry_axis[oid],
+                                         library.has_symmetry_axis[oid]).mean()
+        _step(opts["g"], loss)
+        return {"loss": loss.item(), "rotation": loss.item()}
     if stage == "completion":
         out = model(batch)
         loss = jaccard_loss(torch.sigmoid(out["voxel_logits"]), batch["complete_voxels"])
@@ -140,8 +175,7 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         with torch.no_grad():
             enc = model.encode_inputs(batch)
             latent = model.complete(enc["latent_partial"], enc["image_feature"])
-        position, quaternion = model.pose(latent, enc)
-        lp, point = pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+        lp, point = pose_loss(model.pose_outputs(latent, enc), batch, library, tc, generator)
         _step(opts["g"], lp)
         return {"loss": lp.item(), "point": point.item()}
     if stage not in ("gan", "e2e"):
@@ -162,8 +196,7 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         total = total + g_adv + tc.alpha * recon
         logs.update(d_loss=d_loss.item(), g_adv=g_adv.item(), jaccard=recon.item())
     if stage == "e2e":
-        position, quaternion = model.pose(latent, enc)
-        lp, point = pose_loss({"position": position, "quaternion": quaternion}, batch, library, tc, generator)
+        lp, point = pose_loss(model.pose_outputs(latent, enc), batch, library, tc, generator)
         total = total + lp
         logs["point"] = point.item()
     _step(opts["g"], total)

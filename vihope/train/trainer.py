@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 
 from vihope.checkpoint import load_checkpoint, model_payload, save_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
+from vihope.data.targets import complete_voxels
 from vihope.data.shards import write_atomic
 from vihope.models import ModelConfig, build_model
 from vihope.train.augment import augment_images
@@ -36,15 +37,21 @@ from vihope.train.config import TrainConfig, stage_lr
 from vihope.train.feature_cache import (HeadFeatureCache, cached_pose_step, head_feature_cache, supports_feature_cache,
                                         validate_cached)
 from vihope.train.head_stats import set_head_input_statistics
+from vihope.train.roll_augment import random_roll_angles, roll_batch
 from vihope.train.stages import HEAD_STAGES, Stage, configure_stage, plan_stages, train_step
-from vihope.train.validate import validate
+from vihope.train.validate import validate, validate_image_rotation
 from vihope.train.warm_start import load_initial_weights
 
 __all__ = ["Trainer", "CSV_COLUMNS"]
 
 CSV_COLUMNS = ("stage", "stage_epoch", "epoch", "lr", "seconds", "samples", "loss", "jaccard", "d_loss", "g_adv",
-               "point", "val_position_cm", "val_angular_deg", "val_angular_sym_deg", "val_add_cm", "val_add_s_cm", "val_iou", "val_cd")
-_IMAGE_STAGES = ("gan", "pose", "e2e", "refit", "direct")
+               "point", "rotation", "val_position_cm", "val_angular_deg", "val_angular_sym_deg", "val_add_cm", "val_add_s_cm", "val_iou", "val_cd",
+               "val_image_angular_sym_deg")
+_IMAGE_STAGES = ("image", "gan", "pose", "e2e", "refit", "direct")
+#: Stages whose batches the roll augmentation turns (all that read poses or images).
+_ROLL_STAGES = ("image", "gan", "pose", "e2e", "refit", "direct", "completion")
+#: Offset of the seed of the rolled copies in a cached stage's feature cache (one generator per stage).
+_ROLL_CACHE_SEED = 7919
 
 
 class Trainer:
@@ -199,6 +206,8 @@ class Trainer:
                                         self.generator)
             else:
                 batch = self.train_set.batch(b)
+                if tc.roll_deg > 0 and stage.name in _ROLL_STAGES:
+                    batch = self._rolled(batch, self.generator)
                 if tc.augment and stage.name in _IMAGE_STAGES:
                     batch["rgb_crop"] = augment_images(batch["rgb_crop"], self.generator, tc.jitter, tc.blur_prob)
                 logs = train_step(self.model, stage.name, batch, opts, self.train_set.library, tc, self.generator)
@@ -208,18 +217,36 @@ class Trainer:
         means = {k: v / max(len(batches), 1) for k, v in sums.items()}
         return {**means, "samples": int(sum(len(b) for b in batches))}
 
+    def _rolled(self, batch: dict[str, torch.Tensor], generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """``batch`` turned about the optical axis by random angles (targets recomputed at the new pose)."""
+        angles = random_roll_angles(int(batch["pose"].shape[0]), self.train_config.roll_deg, generator)
+        out = roll_batch(batch, angles)
+        if "complete_voxels" in batch:
+            out["complete_voxels"] = complete_voxels(self.train_set.library, out["object_id"], out["pose"], out["mu"],
+                                                     out["sigma"], self.train_set.voxel).bool()
+        return out
+
     def _uses_feature_cache(self, stage: Stage) -> bool:
         return (stage.name in HEAD_STAGES and self.train_config.cache_pose_features
                 and supports_feature_cache(self.model))
 
-    def _feature_caches(self) -> tuple[HeadFeatureCache, HeadFeatureCache | None, dict[str, float]]:
-        """Train and val head-input caches, and the validation shape metrics (frozen in this stage)."""
+    def _feature_caches(self, stage_index: int) -> tuple[HeadFeatureCache, HeadFeatureCache | None, dict[str, float]]:
+        """Train and val head-input caches, and the validation shape metrics (frozen in this stage).
+
+        The train cache holds the split and ``roll_copies`` rolled copies of it, their angles drawn
+        from a generator of the stage's own (so a resumed stage rebuilds the same cache)."""
         train = head_feature_cache(self.model, self.train_set)
+        if self.train_config.roll_copies > 0:
+            g = torch.Generator().manual_seed(self.train_config.seed + _ROLL_CACHE_SEED + stage_index)
+            copies = [head_feature_cache(self.model, self.train_set, transform=lambda b: self._rolled(_without_targets(b), g))
+                      for _ in range(self.train_config.roll_copies)]
+            train = HeadFeatureCache.concat([train, *copies])
         if self.val_set is None:
             return train, None, {}
         val = head_feature_cache(self.model, self.val_set, max_samples=self.train_config.val_samples)
         shape = {k: v for k, v in validate(self.model, self.val_set, max_samples=self.train_config.val_samples).items()
-                 if k in ("val_iou", "val_cd")}
+                 if k in ("val_iou", "val_cd",
+               "val_image_angular_sym_deg")}
         return train, val, shape
 
     def run(self, resume: bool = False, stop_after: int | None = None) -> dict:
@@ -250,7 +277,7 @@ class Trainer:
             if opt_states is not None and si == start_stage and first > 0:
                 for k, o in opts.items():
                     o.load_state_dict(opt_states[k])
-            caches = self._feature_caches() if self._uses_feature_cache(stage) else None
+            caches = self._feature_caches(si) if self._uses_feature_cache(stage) else None
             for epoch in range(first, stage.epochs):
                 if stop_after is not None and done_here >= stop_after:
                     return self.history[-1] if self.history else {}
@@ -266,6 +293,9 @@ class Trainer:
                 if caches is not None and caches[1] is not None:
                     logs.update(validate_cached(self.model, caches[1], self.train_set.library))
                     logs.update(caches[2])
+                elif self.val_set is not None and stage.name == "image":
+                    logs.update(validate_image_rotation(self.model, self.val_set,
+                                                        max_samples=self.train_config.val_samples))
                 elif self.val_set is not None:
                     logs.update(validate(self.model, self.val_set, max_samples=self.train_config.val_samples))
                 row = {"stage": stage.name, "stage_epoch": epoch + 1, "epoch": global_epoch, "lr": lr,
@@ -278,3 +308,8 @@ class Trainer:
                     tqdm.write(json.dumps(shown), file=sys.stderr)
         return self.history[-1] if self.history else {}
 
+
+
+def _without_targets(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A batch without ``complete_voxels`` (the cached heads-only stages need no shape target)."""
+    return {k: v for k, v in batch.items() if k != "complete_voxels"}

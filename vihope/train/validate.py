@@ -15,9 +15,10 @@ from torch import nn
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import (add, add_s, angular_error_deg, angular_error_sym_deg, position_error, voxel_chamfer,
                             voxel_iou)
+from vihope.models.rotation import matrix_to_quat_torch
 from vihope.symmetry import Symmetry
 
-__all__ = ["predict_dataset", "score_predictions", "validate", "mean_scores"]
+__all__ = ["predict_dataset", "score_predictions", "validate", "mean_scores", "validate_image_rotation"]
 
 
 @torch.no_grad()
@@ -107,3 +108,26 @@ def mean_scores(scores: dict[str, np.ndarray]) -> dict[str, float]:
         finite = v[np.isfinite(v)]
         result[f"val_{k}"] = float(finite.mean()) if finite.size else float("nan")
     return result
+
+
+@torch.no_grad()
+def validate_image_rotation(model: nn.Module, dataset: VisuoTactileDataset, batch_size: int = 128,
+                            max_samples: int | None = None) -> dict[str, float]:
+    """``val_image_angular_sym_deg``: mean symmetric angular error (deg) of the rotation the auxiliary
+    image head reads from the crop alone (ViHOPE's ``image`` stage), on the first ``max_samples``."""
+    modes = [(m, m.training) for m in model.modules()]
+    model.eval()
+    n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
+    errors = []
+    try:
+        for s in range(0, n, batch_size):
+            batch = dataset.batch(np.arange(s, min(s + batch_size, n)))
+            q = matrix_to_quat_torch(model.image_rotation(batch)).double().numpy()
+            oid, q_true = batch["object_id"].numpy(), batch["pose"].double().numpy()[:, 3:]
+            for o in np.unique(oid):
+                rows = oid == o
+                errors.append(angular_error_sym_deg(q_true[rows], q[rows], dataset.library.symmetries[int(o)]))
+    finally:
+        for m, mode in modes:
+            m.training = mode
+    return {"val_image_angular_sym_deg": float(np.concatenate(errors).mean())}

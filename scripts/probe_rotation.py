@@ -1,0 +1,147 @@
+"""Probes of where a ViHOPE checkpoint loses rotation (the model card's "where rotation is lost").
+
+``heads``: fresh pose heads trained on a checkpoint's frozen head inputs (as the refit stage does,
+60 epochs of 6,144 samples, cosine learning rate), scored per object on the val split. Variants:
+``--latent true`` replaces the completed latent l̂^c by the encoding of the TRUE complete shape
+(perfect completion: an upper bound of what better completion can give the heads);
+``--hypotheses M`` trains M rotation hypotheses; ``--roll-copies K`` adds K rolled copies of the
+train split (:mod:`vihope.train.roll_augment`).
+
+``face``: how well the frozen features tell which side of a near-symmetric object faces the camera
+(its label side, ``front`` axis in the object frame), by a small classifier trained on the train
+split and scored on val. That is the cue the heads need to tell a mustard bottle's front from its back.
+
+    python scripts/probe_rotation.py heads --data data/vihope_default [--latent true] [--hypotheses 2]
+    python scripts/probe_rotation.py face --data data/vihope_default [--checkpoint PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import numpy as np
+import torch
+
+from vihope.checkpoint import load_model
+from vihope.data.dataset import VisuoTactileDataset
+from vihope.metrics import angular_error_sym_deg
+from vihope.models.pose_heads import MIN_FEATURE_STD, PoseHeads
+from vihope.models.rotation import quat_to_matrix_torch
+from vihope.train.config import preset, stage_lr
+from vihope.train.feature_cache import HeadFeatureCache, cached_pose_step, head_feature_cache
+from vihope.train.roll_augment import random_roll_angles, roll_batch
+
+#: Label-side axes (object frame) of the near-symmetric default objects (vihope_env/objects/procedural.py).
+FRONT_AXES = {"mustard_bottle": (1.0, 0.0, 0.0), "adjustable_wrench": (0.0, 0.0, 1.0), "scissors": (0.0, 0.0, 1.0)}
+
+
+def _true_latents(model, ds: VisuoTactileDataset, cache: HeadFeatureCache) -> HeadFeatureCache:
+    with torch.no_grad():
+        lat = [model.encoder(ds.batch(np.arange(s, min(s + 128, len(cache))))["complete_voxels"].float())
+               for s in range(0, len(cache), 128)]
+    features = cache.features.clone()
+    features[:, :model.config.latent_dim] = torch.cat(lat)
+    return dataclasses.replace(cache, features=features)
+
+
+def _per_object(heads: PoseHeads, cache: HeadFeatureCache, ds: VisuoTactileDataset) -> dict[str, float]:
+    with torch.no_grad():
+        _, q = heads(cache.features, cache.mu, cache.sigma)
+    oid, qt, qe = cache.object_id.numpy(), cache.pose[:, 3:].double().numpy(), q.double().numpy()
+    out = {ds.object_names[o]: float(angular_error_sym_deg(qt[oid == o], qe[oid == o], ds.library.symmetries[o]).mean())
+           for o in np.unique(oid)}
+    out["mean"] = float(np.mean([angular_error_sym_deg(qt[i:i + 1], qe[i:i + 1], ds.library.symmetries[oid[i]])[0]
+                                 for i in range(len(oid))]))
+    return out
+
+
+def probe_heads(args: argparse.Namespace) -> None:
+    model, mc, _, _ = load_model(args.checkpoint)
+    tr, va = (VisuoTactileDataset(args.data, s, voxel=mc.voxel) for s in ("train", "val"))
+    ctr, cva = head_feature_cache(model, tr), head_feature_cache(model, va)
+    if args.latent == "true":
+        ctr, cva = _true_latents(model, tr, ctr), _true_latents(model, va, cva)
+    if args.roll_copies:
+        g = torch.Generator().manual_seed(args.seed + 1)
+        copies = [head_feature_cache(model, tr, transform=lambda b: roll_batch(
+            b, random_roll_angles(b["pose"].shape[0], 180.0, g))) for _ in range(args.roll_copies)]
+        ctr = HeadFeatureCache.concat([ctr, *copies])
+    torch.manual_seed(args.seed)
+    model.heads = PoseHeads(model.heads.in_dim, mc.head_hidden, mc.rotation_representation, args.hypotheses)
+    floor = torch.full((model.heads.in_dim,), MIN_FEATURE_STD)
+    g0, g1 = model.head_geometry_columns
+    floor[g0:g1] = 0.0
+    model.heads.set_input_statistics(ctr.features[::max(1, len(ctr) // 4096)], None, min_std=floor)
+    tc = preset("default")
+    opt = torch.optim.Adam(model.heads.parameters(), lr=tc.lr_pose)
+    gen = torch.Generator().manual_seed(args.seed)
+    for epoch in range(args.epochs):
+        for group in opt.param_groups:
+            group["lr"] = stage_lr(tc.lr_pose, epoch, args.epochs, "cosine")
+        idx = torch.randperm(len(ctr), generator=gen)[:tc.samples_per_epoch]
+        for s in range(0, len(idx), tc.batch_size):
+            cached_pose_step(model, ctr.batch(idx[s:s + tc.batch_size]), opt, tr.library, tc, gen)
+    model.heads.eval()
+    sel = torch.linspace(0, len(tr) - 1, 2048).long()
+    train_sub = HeadFeatureCache(*(getattr(ctr, f.name)[sel] for f in dataclasses.fields(HeadFeatureCache)))
+    for name, cache, ds in (("train (2,048 evenly spaced)", train_sub, tr), ("val", cva, va)):
+        scores = _per_object(model.heads, cache, ds)
+        print(f"{name}: Angular-S mean {scores.pop('mean'):.1f} deg; per object "
+              + ", ".join(f"{k} {v:.1f}" for k, v in scores.items()))
+
+
+def probe_face(args: argparse.Namespace) -> None:
+    model, mc, _, _ = load_model(args.checkpoint)
+    tr, va = (VisuoTactileDataset(args.data, s, objects=list(FRONT_AXES), voxel=mc.voxel) for s in ("train", "val"))
+
+    def labels(cache: HeadFeatureCache, ds: VisuoTactileDataset) -> torch.Tensor:
+        front = torch.tensor([FRONT_AXES[ds.object_names[int(o)]] for o in cache.object_id])
+        facing = (quat_to_matrix_torch(cache.pose[:, 3:]) @ front[..., None])[..., 0]
+        return ((facing * -cache.pose[:, :3]).sum(dim=1) > 0).float()      # label side toward the camera
+
+    ctr, cva = head_feature_cache(model, tr), head_feature_cache(model, va)
+    ytr, yva = labels(ctr, tr), labels(cva, va)
+    lat, width = mc.latent_dim, mc.image_feature_dim
+    for name, cols in (("image feature f_i", slice(lat, lat + width)), ("all head inputs", slice(None))):
+        xtr, xva = ctr.features[:, cols], cva.features[:, cols]
+        mean, std = xtr.mean(0), xtr.std(0).clamp_min(1e-3)
+        xtr, xva = (xtr - mean) / std, (xva - mean) / std
+        torch.manual_seed(args.seed)
+        net = torch.nn.Sequential(torch.nn.Linear(xtr.shape[1], 128), torch.nn.ReLU(), torch.nn.Linear(128, 1))
+        opt = torch.optim.Adam(net.parameters(), 1e-3, weight_decay=1e-4)
+        gen = torch.Generator().manual_seed(args.seed)
+        for _ in range(30):
+            perm = torch.randperm(len(xtr), generator=gen)
+            for s in range(0, len(xtr), 64):
+                b = perm[s:s + 64]
+                loss = torch.nn.functional.binary_cross_entropy_with_logits(net(xtr[b])[:, 0], ytr[b])
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        with torch.no_grad():
+            right = ((net(xva)[:, 0] > 0).float() == yva)
+        per = ", ".join(f"{va.object_names[o]} {float(right[cva.object_id == o].float().mean()):.0%}"
+                        for o in va.object_ids)
+        print(f"{name}: val accuracy {float(right.float().mean()):.0%} (label side toward the camera in "
+              f"{float(yva.mean()):.0%} of val frames); per object {per}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("probe", choices=("heads", "face"))
+    p.add_argument("--data", required=True)
+    p.add_argument("--checkpoint", default="assets/checkpoints/vihope_default.pt")
+    p.add_argument("--latent", choices=("predicted", "true"), default="predicted")
+    p.add_argument("--hypotheses", type=int, default=1)
+    p.add_argument("--roll-copies", type=int, default=0)
+    p.add_argument("--epochs", type=int, default=60)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    (probe_heads if args.probe == "heads" else probe_face)(args)
+
+
+if __name__ == "__main__":
+    main()
