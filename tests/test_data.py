@@ -205,3 +205,21 @@ def test_splits_disjoint_by_seed(synthetic_root, tmp_path):
     (bad / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(ValueError, match="trajectory seeds"):
         VisuoTactileDataset(bad, "train")
+
+
+def test_evenly_spaced_view_covers_every_object(tmp_path):
+    from vihope.data.synthetic import make_synthetic_dataset
+    root = make_synthetic_dataset(tmp_path / "syn", {"train": 2, "val": 2, "test": 1}, frames_per_trajectory=3)
+    ds = VisuoTactileDataset(root, "val")
+    n = len(ds) // 3
+    first = set(ds.batch(np.arange(n))["object_id"].tolist())
+    view = ds.evenly_spaced(n)
+    assert len(view) == n and set(view.batch(np.arange(n))["object_id"].tolist()) == set(ds.data["object_id"].tolist())
+    assert len(first) < len(set(ds.data["object_id"].tolist()))      # the first n are not representative
+    idx = np.floor(np.arange(n) * (len(ds) / n)).astype(int)
+    b, w = view.batch(np.arange(n)), ds.batch(idx)
+    for k in ("pose", "object_id", "complete_voxels"):
+        assert torch.equal(b[k], w[k]), k
+    assert ds.evenly_spaced(None) is ds and ds.evenly_spaced(10 ** 6) is ds
+    with pytest.raises(ValueError, match="n must be"):
+        ds.evenly_spaced(0)

@@ -73,8 +73,8 @@ def test_cached_pose_stage_learns_and_keeps_shape_metrics(root, tmp_path):
     assert len({r["val_iou"] for r in pose}) == 1                     # completion is frozen in this stage
     assert [r["lr"] for r in pose] == pytest.approx([stage_lr(1e-3, e, 6, "cosine") for e in range(6)])
     # the logged validation equals a full validation pass of the trained model
-    val = VisuoTactileDataset(root, "val")
-    cache = head_feature_cache(trainer.model, val, max_samples=8)
+    val = VisuoTactileDataset(root, "val").evenly_spaced(8)      # val_samples, spread over the split
+    cache = head_feature_cache(trainer.model, val)
     assert validate_cached(trainer.model, cache, val.library)["val_position_cm"] == \
         pytest.approx(pose[-1]["val_position_cm"], rel=1e-6)
 

@@ -8,6 +8,7 @@ and caches the complete-shape voxels ``V^c`` bit-packed (4 KiB per sample at 32^
 
 from __future__ import annotations
 
+import copy
 import os
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -148,6 +149,22 @@ class VisuoTactileDataset(Dataset):
         if not -len(self) <= int(i) < len(self):
             raise IndexError(f"index {i} out of range for a dataset of {len(self)} samples")
         return {k: v[0] for k, v in self.batch([int(i) % len(self)]).items()}
+
+    def evenly_spaced(self, n: int | None) -> "VisuoTactileDataset":
+        """A view of ``n`` samples spread evenly over the split (None or ``n >= len``: the whole split).
+
+        A split's samples are ordered by object, so its first ``n`` can hold a few objects only;
+        these ``n`` cover every object in proportion (validation during training uses them).
+        """
+        if n is None or n >= len(self):
+            return self
+        if n < 1:
+            raise ValueError(f"n must be >= 1 or None, got {n}")
+        idx = np.floor(np.arange(n) * (len(self) / n)).astype(np.int64)
+        view = copy.copy(self)
+        view.data = {k: v[torch.from_numpy(idx)] for k, v in self.data.items()}
+        view._packed = None if self._packed is None else self._packed[idx]
+        return view
 
     @property
     def has_targets(self) -> bool:

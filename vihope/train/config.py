@@ -59,7 +59,8 @@ class TrainConfig:
         batch_size: samples per step.
         samples_per_epoch: samples drawn per epoch (with replacement across epochs), None = one
             pass over the train split.
-        val_samples: validation samples per epoch (the first ones of the val split), None = all.
+        val_samples: validation samples per epoch (spread evenly over the val split, which is ordered
+            by object; before session 7 the first ones), None = all.
         loss_points: model points used per sample by the point-cloud loss (random subset).
         augment: colour jitter + Gaussian blur on the image during training.
         jitter: strength of brightness/contrast/saturation jitter, in [0, 1).

@@ -89,7 +89,9 @@ class Trainer:
                   max_target_points=tc.max_target_points)
         self.train_set = VisuoTactileDataset(self.data_root, "train", **kw)
         try:
-            self.val_set: VisuoTactileDataset | None = VisuoTactileDataset(self.data_root, "val", **kw)
+            # validation reads val_samples spread over the split (it is ordered by object)
+            self.val_set: VisuoTactileDataset | None = VisuoTactileDataset(self.data_root, "val", **kw).evenly_spaced(
+                train_config.val_samples)
         except ValueError:
             self.val_set = None
         if len(self.train_set) < 2:
