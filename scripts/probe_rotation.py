@@ -25,12 +25,13 @@ import torch
 
 from vihope.checkpoint import load_model
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.metrics import angular_error_sym_deg
-from vihope.models.pose_heads import MIN_FEATURE_STD, PoseHeads
+from vihope.models.pose_heads import PoseHeads
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import preset, stage_lr
 from vihope.train.feature_cache import HeadFeatureCache, cached_pose_step, head_feature_cache
+from vihope.train.head_stats import standardize_frozen_inputs
 from vihope.train.roll_augment import random_roll_angles, roll_batch
+from vihope.train.validate import angular_sym_errors
 
 #: Label-side axes (object frame) of the near-symmetric default objects (vihope_env/objects/procedural.py).
 FRONT_AXES = {"mustard_bottle": (1.0, 0.0, 0.0), "adjustable_wrench": (0.0, 0.0, 1.0), "scissors": (0.0, 0.0, 1.0)}
@@ -48,11 +49,10 @@ def _true_latents(model, ds: VisuoTactileDataset, cache: HeadFeatureCache) -> He
 def _per_object(heads: PoseHeads, cache: HeadFeatureCache, ds: VisuoTactileDataset) -> dict[str, float]:
     with torch.no_grad():
         _, q = heads(cache.features, cache.mu, cache.sigma)
-    oid, qt, qe = cache.object_id.numpy(), cache.pose[:, 3:].double().numpy(), q.double().numpy()
-    out = {ds.object_names[o]: float(angular_error_sym_deg(qt[oid == o], qe[oid == o], ds.library.symmetries[o]).mean())
-           for o in np.unique(oid)}
-    out["mean"] = float(np.mean([angular_error_sym_deg(qt[i:i + 1], qe[i:i + 1], ds.library.symmetries[oid[i]])[0]
-                                 for i in range(len(oid))]))
+    oid = cache.object_id.numpy()
+    errors = angular_sym_errors(cache.pose[:, 3:].double().numpy(), q.double().numpy(), oid, ds.library.symmetries)
+    out = {ds.object_names[o]: float(errors[oid == o].mean()) for o in np.unique(oid)}
+    out["mean"] = float(errors.mean())
     return out
 
 
@@ -69,10 +69,7 @@ def probe_heads(args: argparse.Namespace) -> None:
         ctr = HeadFeatureCache.concat([ctr, *copies])
     torch.manual_seed(args.seed)
     model.heads = PoseHeads(model.heads.in_dim, mc.head_hidden, mc.rotation_representation, args.hypotheses)
-    floor = torch.full((model.heads.in_dim,), MIN_FEATURE_STD)
-    g0, g1 = model.head_geometry_columns
-    floor[g0:g1] = 0.0
-    model.heads.set_input_statistics(ctr.features[::max(1, len(ctr) // 4096)], None, min_std=floor)
+    standardize_frozen_inputs(model.heads, ctr.features[::max(1, len(ctr) // 4096)], model.head_geometry_columns)
     tc = preset("default")
     opt = torch.optim.Adam(model.heads.parameters(), lr=tc.lr_pose)
     gen = torch.Generator().manual_seed(args.seed)

@@ -67,7 +67,6 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
 _FLIPPED = {"6d": (1.0, 0.0, 0.0, 0.0, -1.0, 0.0), "quaternion": (0.0, 1.0, 0.0, 0.0)}
 
 
-
 class PoseHeads(nn.Module):
     """``(features (B, D), mu (B, 3), sigma (B,)) -> (position (B, 3) m, quaternion (B, 4) unit)``.
 

@@ -29,7 +29,7 @@ from vihope.data.library import ObjectLibrary
 from vihope.models.pose_heads import head_outputs
 from vihope.train.config import TrainConfig
 from vihope.train.stages import pose_loss
-from vihope.train.validate import mean_scores, score_predictions
+from vihope.train.validate import eval_mode, mean_scores, score_predictions
 
 __all__ = ["HeadFeatureCache", "supports_feature_cache", "head_feature_cache", "cached_pose_step",
            "validate_cached"]
@@ -82,11 +82,9 @@ def head_feature_cache(model: nn.Module, dataset: VisuoTactileDataset, batch_siz
         raise ValueError(f"{type(model).__name__} has no frozen-input/pose-head split to cache")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    modes = [(m, m.training) for m in model.modules()]
-    model.eval()
     n = len(dataset) if max_samples is None else min(len(dataset), int(max_samples))
     cols: dict[str, list[torch.Tensor]] = {k: [] for k in ("features", "mu", "sigma", "pose", "object_id")}
-    try:
+    with eval_mode(model):
         for s in range(0, n, batch_size):
             batch = dataset.batch(np.arange(s, min(s + batch_size, n)))
             if transform is not None:
@@ -98,9 +96,6 @@ def head_feature_cache(model: nn.Module, dataset: VisuoTactileDataset, batch_siz
             cols["sigma"].append(enc["sigma"].float())
             cols["pose"].append(batch["pose"].float())
             cols["object_id"].append(batch["object_id"].long())
-    finally:
-        for m, mode in modes:
-            m.training = mode
     return HeadFeatureCache(**{k: torch.cat(v) for k, v in cols.items()})
 
 

@@ -23,7 +23,7 @@ from torch import nn
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.models.pose_heads import MIN_FEATURE_STD
 
-__all__ = ["set_head_input_statistics"]
+__all__ = ["set_head_input_statistics", "standardize_frozen_inputs"]
 
 
 @torch.no_grad()
@@ -61,8 +61,15 @@ def set_head_input_statistics(model: nn.Module, dataset: VisuoTactileDataset, ma
     if not all_columns:
         heads.set_input_statistics(torch.cat(feats), geometry)
         return take
+    standardize_frozen_inputs(heads, torch.cat(feats), geometry)
+    return take
+
+
+def standardize_frozen_inputs(heads: nn.Module, features: torch.Tensor, geometry: tuple[int, int] | None) -> None:
+    """z-score every column of the heads' input from ``features (N, D)`` (the refit stage's rule):
+    the learned columns' std is floored at :data:`~vihope.models.pose_heads.MIN_FEATURE_STD`, the
+    metric columns ``geometry = [start, stop)`` (None = none) are not floored."""
     floor = torch.full((heads.in_dim,), MIN_FEATURE_STD)    # learned columns: never amplified past 1 / 0.1
     if geometry is not None:
         floor[geometry[0]:geometry[1]] = 0.0
-    heads.set_input_statistics(torch.cat(feats), None, min_std=floor)
-    return take
+    heads.set_input_statistics(features, None, min_std=floor)

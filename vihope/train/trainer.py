@@ -45,8 +45,8 @@ from vihope.train.warm_start import load_initial_weights
 __all__ = ["Trainer", "CSV_COLUMNS"]
 
 CSV_COLUMNS = ("stage", "stage_epoch", "epoch", "lr", "seconds", "samples", "loss", "jaccard", "d_loss", "g_adv",
-               "point", "rotation", "val_position_cm", "val_angular_deg", "val_angular_sym_deg", "val_add_cm", "val_add_s_cm", "val_iou", "val_cd",
-               "val_image_angular_sym_deg")
+               "point", "rotation", "val_position_cm", "val_angular_deg", "val_angular_sym_deg", "val_add_cm",
+               "val_add_s_cm", "val_iou", "val_cd", "val_image_angular_sym_deg")
 _IMAGE_STAGES = ("image", "gan", "pose", "e2e", "refit", "direct")
 #: Stages whose batches the roll augmentation turns (all that read poses or images).
 _ROLL_STAGES = ("image", "gan", "pose", "e2e", "refit", "direct", "completion")
@@ -247,8 +247,7 @@ class Trainer:
             return train, None, {}
         val = head_feature_cache(self.model, self.val_set, max_samples=self.train_config.val_samples)
         shape = {k: v for k, v in validate(self.model, self.val_set, max_samples=self.train_config.val_samples).items()
-                 if k in ("val_iou", "val_cd",
-               "val_image_angular_sym_deg")}
+                 if k in ("val_iou", "val_cd")}
         return train, val, shape
 
     def run(self, resume: bool = False, stop_after: int | None = None) -> dict:

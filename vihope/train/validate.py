@@ -6,7 +6,8 @@ the paper's metrics with :mod:`vihope.metrics`.
 
 from __future__ import annotations
 
-from typing import Sequence
+from contextlib import contextmanager
+from typing import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -18,7 +19,31 @@ from vihope.metrics import (add, add_s, angular_error_deg, angular_error_sym_deg
 from vihope.models.rotation import matrix_to_quat_torch
 from vihope.symmetry import Symmetry
 
-__all__ = ["predict_dataset", "score_predictions", "validate", "mean_scores", "validate_image_rotation"]
+__all__ = ["predict_dataset", "score_predictions", "validate", "mean_scores", "validate_image_rotation",
+           "eval_mode", "angular_sym_errors"]
+
+
+@contextmanager
+def eval_mode(model: nn.Module) -> Iterator[nn.Module]:
+    """``model`` in eval mode inside the block; every submodule's train/eval flag is restored after."""
+    modes = [(m, m.training) for m in model.modules()]
+    model.eval()
+    try:
+        yield model
+    finally:
+        for m, mode in modes:
+            m.training = mode
+
+
+def angular_sym_errors(q_true: np.ndarray, q_est: np.ndarray, object_id: np.ndarray,
+                       symmetries: Sequence[Symmetry]) -> np.ndarray:
+    """``(N,)`` symmetric angular errors (deg) of wxyz quaternions ``(N, 4)``, each row with the
+    symmetry of its object (:func:`vihope.metrics.angular_error_sym_deg`; ``symmetries`` indexed by id)."""
+    out = np.zeros(len(q_true))
+    for o in np.unique(object_id):
+        sel = object_id == o
+        out[sel] = angular_error_sym_deg(q_true[sel], q_est[sel], symmetries[int(o)])
+    return out
 
 
 @torch.no_grad()
@@ -31,12 +56,10 @@ def predict_dataset(model: nn.Module, dataset: VisuoTactileDataset, batch_size: 
         ``tactile_count``, and where the model predicts them ``pose_est (N,7)`` (canonical
         quaternion), ``voxels (N,R,R,R) bool`` (threshold 0.5) with ``voxels_true``.
     """
-    modes = [(m, m.training) for m in model.modules()]
-    model.eval()
     n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
     cols: dict[str, list[np.ndarray]] = {}
     cfg = model.config
-    try:
+    with eval_mode(model):
         for s in range(0, n, batch_size):
             idx = np.arange(s, min(s + batch_size, n))
             batch = dataset.batch(idx)
@@ -54,9 +77,6 @@ def predict_dataset(model: nn.Module, dataset: VisuoTactileDataset, batch_size: 
                     row["voxels_true"] = batch["complete_voxels"].numpy()
             for k, v in row.items():
                 cols.setdefault(k, []).append(v)
-    finally:
-        for m, mode in modes:
-            m.training = mode
     return {k: np.concatenate(v) for k, v in cols.items()}
 
 
@@ -79,11 +99,9 @@ def score_predictions(pred: dict[str, np.ndarray], model_points: np.ndarray, ext
         out["add_cm"] = np.zeros(len(t))
         out["add_s_cm"] = np.zeros(len(t))
         if symmetries is not None:
-            out["angular_sym_deg"] = np.zeros(len(t))
+            out["angular_sym_deg"] = angular_sym_errors(t[:, 3:], e[:, 3:], oid, symmetries)
         for o in np.unique(oid):
             sel = oid == o
-            if symmetries is not None:
-                out["angular_sym_deg"][sel] = angular_error_sym_deg(t[sel, 3:], e[sel, 3:], symmetries[o])
             out["add_cm"][sel] = 100.0 * add(model_points[o], t[sel], e[sel])
             out["add_s_cm"][sel] = 100.0 * add_s(model_points[o], t[sel], e[sel])
     if "voxels" in pred and "voxels_true" in pred:
@@ -115,19 +133,14 @@ def validate_image_rotation(model: nn.Module, dataset: VisuoTactileDataset, batc
                             max_samples: int | None = None) -> dict[str, float]:
     """``val_image_angular_sym_deg``: mean symmetric angular error (deg) of the rotation the auxiliary
     image head reads from the crop alone (ViHOPE's ``image`` stage), on the first ``max_samples``."""
-    modes = [(m, m.training) for m in model.modules()]
-    model.eval()
     n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
-    errors = []
-    try:
+    est, true, oid = [], [], []
+    with eval_mode(model):
         for s in range(0, n, batch_size):
             batch = dataset.batch(np.arange(s, min(s + batch_size, n)))
-            q = matrix_to_quat_torch(model.image_rotation(batch)).double().numpy()
-            oid, q_true = batch["object_id"].numpy(), batch["pose"].double().numpy()[:, 3:]
-            for o in np.unique(oid):
-                rows = oid == o
-                errors.append(angular_error_sym_deg(q_true[rows], q[rows], dataset.library.symmetries[int(o)]))
-    finally:
-        for m, mode in modes:
-            m.training = mode
-    return {"val_image_angular_sym_deg": float(np.concatenate(errors).mean())}
+            est.append(matrix_to_quat_torch(model.image_rotation(batch)).double().numpy())
+            true.append(batch["pose"].double().numpy()[:, 3:])
+            oid.append(batch["object_id"].numpy())
+    errors = angular_sym_errors(np.concatenate(true), np.concatenate(est), np.concatenate(oid),
+                                dataset.library.symmetries)
+    return {"val_image_angular_sym_deg": float(errors.mean())}
