@@ -113,7 +113,12 @@ def test_is_unstable_detects_nan_and_runaway_velocity():
     sim.data.qvel[:] = saved
     sim.data.qvel[0] = 10 * sim.config.max_speed
     assert sim.is_unstable()
+    sim.data.qvel[0] = -10 * sim.config.max_speed       # either direction
+    assert sim.is_unstable()
     sim.data.qvel[:] = saved
+    sim.data.qpos[2] = np.nan
+    assert sim.is_unstable()
+    sim.data.qpos[2] = 0.0
     sim.data.qpos[0] = np.inf
     assert sim.is_unstable()
     sim.reset(np.random.default_rng(0))

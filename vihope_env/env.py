@@ -31,6 +31,7 @@ from vihope_env.objects.ycb_catalog import default_object_names
 from vihope_env.observations import build_observation_space, overlay_tactile
 from vihope_env.scene import SceneConfig
 from vihope_env.sim import InHandSim, SimConfig
+from vihope_env.step_kernels import pose_in_camera
 from vihope_env.tactile import TactileConfig, TactileSensor
 from vihope_env.trajectory import InHandTrajectory, TrajectoryConfig
 
@@ -52,27 +53,27 @@ class _World:
     ctrl_hi: np.ndarray
 
 
-_BAD_STATE_WARNINGS = np.array([int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                                                 mujoco.mjtWarning.mjWARN_BADQACC)])
+@dataclass(frozen=True)
+class _CameraFrame:
+    """The camera-from-world transform ``T_cam_world`` (4, 4), with the pieces
+    :func:`~vihope_env.step_kernels.pose_in_camera` takes, computed once per reset (the camera is
+    fixed in the world)."""
 
+    matrix: np.ndarray   # (4, 4)
+    rot: np.ndarray      # (3, 3), contiguous
+    t: np.ndarray        # (3,) m
+    quat: np.ndarray     # (4,) wxyz, the rotation of ``rot``
 
-def _bad_state_warnings(data: mujoco.MjData) -> int:
-    """How many NaN/inf/huge-state warnings MuJoCo has counted in ``data``."""
-    return int(data.warning.number[_BAD_STATE_WARNINGS].sum())
+    @classmethod
+    def from_matrix(cls, t_cam_world: np.ndarray) -> "_CameraFrame":
+        rot = np.ascontiguousarray(t_cam_world[:3, :3])
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, rot.reshape(9))
+        return cls(t_cam_world, rot, np.ascontiguousarray(t_cam_world[:3, 3]), q)
 
-
-def _pose_in_camera(t_cam_world: np.ndarray, pose_world: np.ndarray) -> np.ndarray:
-    """(7,) camera-frame pose (canonical quaternion) of a world pose (7,), with MuJoCo's C helpers
-    (this runs every step)."""
-    r_world = np.empty(9)
-    mujoco.mju_quat2Mat(r_world, np.ascontiguousarray(pose_world[3:], dtype=np.float64))
-    r_cam = t_cam_world[:3, :3] @ r_world.reshape(3, 3)
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, r_cam.reshape(9))
-    if q[0] < 0:
-        q = -q
-    norm = math.sqrt(q.dot(q))   # what np.linalg.norm does for a vector, without its overhead
-    return np.concatenate([t_cam_world[:3, :3] @ pose_world[:3] + t_cam_world[:3, 3], q / norm])
+    def pose(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """(7,) camera-frame pose (canonical unit quaternion) of a world position (3,) and quaternion (4,)."""
+        return pose_in_camera(self.rot, self.t, self.quat, pos, quat)
 
 
 class InHandEnv(gym.Env):
@@ -221,7 +222,7 @@ class InHandEnv(gym.Env):
         else:
             self._trajectory = None
         self._step_index = 0
-        self._t_cam_world = np.linalg.inv(self.camera_pose_world())
+        self._camera_frame = _CameraFrame.from_matrix(np.linalg.inv(self.camera_pose_world()))
         self._K = self.intrinsics()
         obs, info = self._observe(rng)
         return obs, info
@@ -247,11 +248,11 @@ class InHandEnv(gym.Env):
             wrist[3:] = quat_normalize(quat_multiply(quat_from_rotvec(cfg.wrist_rotation_scale * a[-3:]),
                                                      wrist[3:]))
         sim.set_targets(fingers, wrist)
-        bad_before = _bad_state_warnings(sim.data)
+        bad_before = sim.bad_state_warnings()
         sim.step()
         self._step_index += 1
         # MuJoCo resets the state itself on a NaN/inf (and counts a warning): catch both cases.
-        if _bad_state_warnings(sim.data) > bad_before or sim.is_unstable():
+        if sim.bad_state_warnings() > bad_before or sim.is_unstable():
             warnings.warn("physics became unstable (NaN or runaway state); ending the episode",
                           RuntimeWarning, stacklevel=2)
             info = dict(copy.deepcopy(self._last_info), unstable=True)   # a new info, sharing nothing
@@ -281,9 +282,9 @@ class InHandEnv(gym.Env):
     def _observe(self, rng: np.random.Generator) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         world = self._world
         sim, mods = world.sim, self.env_config.modalities
-        t_cam_world = self._t_cam_world  # the camera is fixed in the world: computed once per reset
+        cam = self._camera_frame
         pose_world = sim.object_pose_world()
-        pose_cam = _pose_in_camera(t_cam_world, pose_world)
+        pose_cam = cam.pose(pose_world[:3], pose_world[3:])
         obs: dict[str, np.ndarray] = {}
         info: dict[str, Any] = {}
         occlusion = float("nan")
@@ -299,21 +300,19 @@ class InHandEnv(gym.Env):
             if "depth" in obs and (cc.depth_noise > 0 or cc.depth_dropout > 0):   # mask, occlusion: exact depth
                 obs["depth"] = corrupt_depth(obs["depth"], rng, cc.depth_noise, cc.depth_dropout)
             occlusion = float(imgs.get("occlusion", float("nan")))
-        reading = self._tactile.measure(sim.pad_poses_world(), pose_world, world.samples,
-                                        world.spec.radius)
+        data = sim.data
+        reading = self._tactile.measure_sites(data.site_xpos, data.site_xmat, sim.pad_site_ids, pose_world,
+                                              world.samples, world.spec.radius,
+                                              cam.matrix if "tactile" in mods else None)
         self._last_tactile = reading
-        if "tactile" in mods:
-            contact = reading.contact_mask
-            pts = np.zeros(reading.points_world.shape, np.float32)   # zeros where not in contact
-            if contact.any():   # only the taxels in contact are moved to the camera frame
-                sel = reading.points_world[contact].astype(np.float64)
-                pts[contact] = (sel @ t_cam_world[:3, :3].T + t_cam_world[:3, 3]).astype(np.float32)
-            obs["tactile_pressure"] = reading.pressure.astype(np.float32)
-            obs["tactile_points"] = pts
-            obs["tactile_mask"] = contact.astype(np.uint8)
+        if "tactile" in mods:   # fresh arrays of this reading: float32 pressures, camera-frame points
+            obs["tactile_pressure"] = reading.pressure
+            obs["tactile_points"] = reading.points_camera
+            obs["tactile_mask"] = reading.contact_mask.astype(np.uint8)
         if "proprio" in mods:
             obs["hand_qpos"] = np.asarray(sim.hand_qpos(), dtype=np.float32)
-            obs["wrist_pose"] = _pose_in_camera(t_cam_world, sim.wrist_pose_world()).astype(np.float32)
+            palm = sim.palm_body_id
+            obs["wrist_pose"] = cam.pose(data.xpos[palm], data.xquat[palm]).astype(np.float32)
         info.update(object_pose=pose_cam, object_name=world.spec.name, intrinsics=self._K.copy(),
                     occlusion=occlusion, n_tactile_contacts=int(reading.n_contacts),
                     symmetry=world.spec.symmetry.to_dict(), step=self._step_index)
@@ -387,7 +386,7 @@ class InHandEnv(gym.Env):
             self._world.sim.set_state(ep["sim"])
             self._step_index = ep["step"]
             self._trajectory = ep["trajectory"]
-            self._t_cam_world = np.linalg.inv(self.camera_pose_world())
+            self._camera_frame = _CameraFrame.from_matrix(np.linalg.inv(self.camera_pose_world()))
             self._K = self.intrinsics()
             # Rebuild the tactile reading; its sensor-noise draws come from a throwaway generator,
             # and the original's last observation is restored as it was.

@@ -27,8 +27,12 @@ from vihope_env.objects.spec import ObjectSpec
 from vihope_env.scene import (CAMERA_NAME, OBJECT_BODY, SceneConfig, SceneIds, appearance_fields, build_scene,
                               home_wrist_pose, randomize_appearance, set_appearance_fields)
 from vihope_env.sim_config import SimConfig
+from vihope_env.step_kernels import object_dropped, substep_wrist_poses
 
 __all__ = ["SimConfig", "InHandSim"]
+
+_BADQPOS, _BADQVEL, _BADQACC = (int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                   mujoco.mjtWarning.mjWARN_BADQACC))
 
 # Extra object damping while the fingers close (translation N s/m, rotation N m s/rad).
 _CLOSE_DAMPING = np.array([2.0, 2.0, 2.0, 0.01, 0.01, 0.01])
@@ -59,7 +63,7 @@ class InHandSim:
         self._target_ctrl = self._grasp_targets.copy()
         self._target_wrist = self._home_wrist_pose.copy()
         self._held_offset = np.zeros(3)
-        self._substep_fractions = (np.arange(1, sim_config.n_substeps + 1) / sim_config.n_substeps)[:, None]
+        self._substep_fractions = np.arange(1, sim_config.n_substeps + 1) / sim_config.n_substeps
         self._object_gravcomp = float(sim_config.object_gravcomp)
         self.model.body_gravcomp[self.object_body_id] = self._object_gravcomp
         self._object_damping0 = self.model.dof_damping[self._object_dof].copy()
@@ -113,6 +117,7 @@ class InHandSim:
         self._ctrl = self.data.ctrl[a0:a0 + 16]
         self._mocap_pos = self.data.mocap_pos[self.mocap_id]
         self._mocap_quat = self.data.mocap_quat[self.mocap_id]
+        self._warning_counts = self.data.warning.number   # a live view, read every step
         self._ctrl_lo = m.actuator_ctrlrange[self.actuator_ids, 0].copy()
         self._ctrl_hi = m.actuator_ctrlrange[self.actuator_ids, 1].copy()
 
@@ -215,15 +220,13 @@ class InHandSim:
         (the position servos are smooth by themselves); the wrist target is reached by interpolating
         the mocap pose over the substeps (no jerk at control-step boundaries). Kinematics are
         recomputed at the end so every read-out matches the final ``qpos``."""
-        m, d, u = self.model, self.data, self._substep_fractions
+        m, d = self.model, self.data
         self._ctrl[:] = self._target_ctrl
-        pose0 = np.concatenate([self._mocap_pos, self._mocap_quat])
-        poses = pose0 + u * (self._target_wrist - pose0)
-        poses[:, 3:] /= np.sqrt(np.einsum("ij,ij->i", poses[:, 3:], poses[:, 3:]))[:, None]  # nlerp
         pos_view, quat_view = self._mocap_pos, self._mocap_quat
-        for i in range(self.config.n_substeps):
-            pos_view[:] = poses[i, :3]
-            quat_view[:] = poses[i, 3:]
+        poses = substep_wrist_poses(pos_view, quat_view, self._target_wrist, self._substep_fractions)  # nlerp
+        for pose in poses:
+            pos_view[:] = pose[:3]
+            quat_view[:] = pose[3:]
             mujoco.mj_step(m, d)
         mujoco.mj_kinematics(m, d)
 
@@ -275,18 +278,24 @@ class InHandSim:
         it when the episode started (measured in the palm frame, so long objects held off-centre are
         not "dropped"), or has fallen below the hand (lower than every hand geom by more than its
         radius)."""
-        moved = self._object_offset_in_palm() - self._held_offset
-        if math.sqrt(float(moved @ moved)) > self.config.drop_distance:   # = np.linalg.norm, without its overhead
-            return True
-        p_z = self.data.qpos[self._object_qpos + 2]
-        return bool(p_z < self.data.geom_xpos[self.hand_geom_ids, 2].min() - self.spec.radius)
+        d, b, a = self.data, self.palm_body_id, self._object_qpos
+        return bool(object_dropped(d.qpos[a:a + 3], d.xpos[b], d.xmat[b], HC.GRASP_CENTER_IN_PALM, self._held_offset,
+                                   self.config.drop_distance, d.geom_xpos, self.hand_geom_ids, self.spec.radius))
+
+    def bad_state_warnings(self) -> int:
+        """How many NaN/inf/huge-state warnings MuJoCo has counted (it resets the state on each)."""
+        w = self._warning_counts
+        return int(w[_BADQPOS]) + int(w[_BADQVEL]) + int(w[_BADQACC])
 
     def is_unstable(self) -> bool:
         """True on NaN/inf in qpos/qvel, or any |qvel| entry above ``max_speed``."""
         qpos, qvel = self.data.qpos, self.data.qvel
-        if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
+        # One reduction each: a sum is non-finite on any NaN/inf entry (or on entries near 1e308,
+        # unstable too); max/min propagate NaN, and ``not <=`` is True for it.
+        if not math.isfinite(qpos.sum()):
             return True
-        return bool(np.abs(qvel).max() > self.config.max_speed)
+        limit = self.config.max_speed
+        return not (qvel.max() <= limit and -qvel.min() <= limit)
 
     def finger_contacts(self) -> dict[str, int]:
         """Object contacts per finger and with the palm (keys ``FINGER_NAMES`` + ``"palm"``)."""

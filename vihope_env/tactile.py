@@ -28,6 +28,7 @@ bottle), so taxels up to ``h`` beyond a convex edge read as if the face went on.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -38,12 +39,21 @@ import numpy as np
 from vihope_env import tactile_kernel
 from vihope_env.fastgeom import pose_matrix
 from vihope_env.tactile_cache import INSIDE, prefill_cached
-from vihope_env.tactile_field import NearestSampleField, field_for
+from vihope_env.tactile_field import NearestSampleField, cached_field, field_for
 
 if TYPE_CHECKING:
     from vihope_env.objects.samples import ObjectSamples
 
 __all__ = ["TactileConfig", "TactileReading", "TactileSensor", "taxel_grid"]
+
+_KERNEL_ERRORS = {
+    tactile_kernel.NONFINITE_PADS: "pad poses must be finite; got NaN or inf in the pad positions or rotations",
+    tactile_kernel.NONFINITE_POSE: "object_pose_world must be a finite (7,) pose (position m + wxyz quaternion), "
+                                   "got NaN or inf",
+    tactile_kernel.ZERO_QUATERNION: "pose quaternion has zero or non-finite norm; expected a unit (w, x, y, z) "
+                                    "quaternion",
+}
+_NO_CAMERA = np.zeros((3, 4))
 
 MAX_RESOLUTION = 32
 
@@ -83,11 +93,14 @@ class TactileReading:
         points_world: ``(P*r*r, 3)`` float32 world positions (m) of the contact points (the taxel
             projected onto the object surface) where ``contact_mask``; zeros elsewhere.
         contact_mask: ``(P*r*r,)`` bool, ``pressure > threshold``.
+        points_camera: ``(P*r*r, 3)`` float32, the contact points in the frame ``measure`` was given
+            (``camera_from_world``), zeros elsewhere; None when none was given.
     """
 
     pressure: np.ndarray
     points_world: np.ndarray
     contact_mask: np.ndarray
+    points_camera: np.ndarray | None = None
 
     @property
     def n_contacts(self) -> int:
@@ -132,6 +145,7 @@ class TactileSensor:
             raise ValueError("compiled=True needs numba, which cannot be imported here; pip install numba, "
                              "or pass compiled=None/False for the numpy path")
         self.compiled = tactile_kernel.enabled_by_default() if compiled is None else bool(compiled)
+        self._last_field: tuple["ObjectSamples", NearestSampleField] | None = None
 
     def prepare(self, samples: "ObjectSamples", outside: float | None = None, inside: float = INSIDE,
                 cache: bool = True) -> str:
@@ -153,7 +167,8 @@ class TactileSensor:
         return f"filled {field.prefill(outside, inside)} cells"
 
     def measure(self, pad_poses_world: np.ndarray, object_pose_world: np.ndarray,
-                samples: "ObjectSamples", object_radius: float) -> TactileReading:
+                samples: "ObjectSamples", object_radius: float,
+                camera_from_world: np.ndarray | None = None) -> TactileReading:
         """Pressures and contact points of all pads.
 
         Args:
@@ -162,32 +177,87 @@ class TactileSensor:
             samples: the object's surface samples (object frame) with their k-d tree.
             object_radius: m, bounding-sphere radius of the object about its origin; pads whose
                 bounding sphere cannot reach it are skipped (zeros).
+            camera_from_world: optional ``(4, 4)`` transform; the reading then also carries the
+                contact points in that frame (``points_camera``).
         Raises:
             ValueError: wrong shapes or non-finite poses.
         """
         pads = np.asarray(pad_poses_world, dtype=np.float64)
         if pads.shape != (self.n_pads, 4, 4) or not np.isfinite(pads).all():
             raise ValueError(f"pad_poses_world must be finite with shape ({self.n_pads}, 4, 4), got {pads.shape}")
+        return self.measure_sites(np.ascontiguousarray(pads[:, :3, 3]), pads[:, :3, :3].reshape(self.n_pads, 9),
+                                  np.arange(self.n_pads, dtype=np.int64), object_pose_world, samples,
+                                  object_radius, camera_from_world)
+
+    def measure_sites(self, site_xpos: np.ndarray, site_xmat: np.ndarray, pad_rows: np.ndarray,
+                      object_pose_world: np.ndarray, samples: "ObjectSamples", object_radius: float,
+                      camera_from_world: np.ndarray | None = None) -> TactileReading:
+        """:meth:`measure` with the pad poses given as MuJoCo gives site poses, without copies.
+
+        Args:
+            site_xpos, site_xmat: ``(S, 3)`` positions (m) and ``(S, 9)`` row-major rotation
+                matrices (site-to-world), e.g. ``data.site_xpos`` and ``data.site_xmat``.
+            pad_rows: ``(P,)`` int, the row of each pad (``PAD_NAMES`` order) in them.
+            object_pose_world, samples, object_radius, camera_from_world: as :meth:`measure`.
+        Raises:
+            ValueError: wrong shapes or non-finite poses.
+        """
+        rows = np.asarray(pad_rows, dtype=np.int64)
+        if rows.shape != (self.n_pads,) or site_xpos.ndim != 2 or site_xpos.shape[1:] != (3,) \
+                or site_xmat.shape != (site_xpos.shape[0], 9) or rows.min() < 0 or rows.max() >= site_xpos.shape[0]:
+            raise ValueError(f"expected site_xpos (S, 3), site_xmat (S, 9) and {self.n_pads} pad rows in [0, S); "
+                             f"got {site_xpos.shape}, {site_xmat.shape} and rows {rows.tolist()}")
         pose = np.asarray(object_pose_world, dtype=np.float64)
-        if pose.shape != (7,) or not np.isfinite(pose).all():
+        if pose.shape != (7,):
             raise ValueError(f"object_pose_world must be a finite (7,) pose (position m + wxyz quaternion), "
                              f"got shape {pose.shape}")
-        obj = pose_matrix(pose)
+        cam = None if camera_from_world is None else np.asarray(camera_from_world, dtype=np.float64)
+        if cam is not None and (cam.shape != (4, 4) or not np.isfinite(cam).all()):
+            raise ValueError(f"camera_from_world must be a finite (4, 4) transform, got shape {cam.shape}")
+        if self.compiled:
+            return self._measure_compiled(site_xpos, site_xmat, rows, pose, samples, float(object_radius), cam)
+        pads = np.zeros((self.n_pads, 4, 4))
+        pads[:, :3, :3] = site_xmat[rows].reshape(-1, 3, 3)
+        pads[:, :3, 3] = site_xpos[rows]
+        pads[:, 3, 3] = 1.0
+        if not np.isfinite(pads).all():
+            raise ValueError(f"pad_poses_world must be finite with shape ({self.n_pads}, 4, 4), got non-finite values")
+        if not np.isfinite(pose).all():
+            raise ValueError(f"object_pose_world must be a finite (7,) pose (position m + wxyz quaternion), "
+                             f"got {pose.tolist()}")
+        reading = self._measure_numpy(pads, pose_matrix(pose), samples, float(object_radius))
+        if cam is None:
+            return reading
+        pts = np.zeros(reading.points_world.shape, np.float32)
+        contact = reading.contact_mask
+        if contact.any():   # only the taxels in contact are moved to the camera frame
+            sel = reading.points_world[contact].astype(np.float64)
+            pts[contact] = (sel @ cam[:3, :3].T + cam[:3, 3]).astype(np.float32)
+        return dataclasses.replace(reading, points_camera=pts)
+
+    def _field(self, samples: "ObjectSamples") -> NearestSampleField:
+        """The lookup grid of ``samples`` (the last one is kept: the env reads one object at a time)."""
+        last = self._last_field
+        if last is None or last[0] is not samples:
+            last = self._last_field = (samples, field_for(samples, margin=self.config.sensing_distance))
+        return last[1]
+
+    def _measure_numpy(self, pads: np.ndarray, obj: np.ndarray, samples: "ObjectSamples",
+                       object_radius: float) -> TactileReading:
+        """The numpy path: pads ``(P, 4, 4)`` and object ``(4, 4)`` world poses, both finite."""
         r, n, s = self.config.resolution, self.n_taxels, self.config.sensing_distance
         pressure = np.zeros((self.n_pads, n), dtype=np.float32)
         points = np.zeros((self.n_pads * n, 3), dtype=np.float32)
         contact = np.zeros(self.n_pads * n, dtype=bool)
-        reach = float(object_radius) + self.pad_radius + s
+        reach = object_radius + self.pad_radius + s
         gap = pads[:, :3, 3] - obj[:3, 3]
         active = np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= reach)   # = np.linalg.norm(axis=1)
-        if active.size and self.compiled:
-            self._measure_compiled(pads, obj, active, samples, pressure, points, contact)
-        elif active.size:
+        if active.size:
             rot_wo, t_wo = obj[:3, :3], obj[:3, 3]
             rot = rot_wo.T @ pads[active, :3, :3]                                   # R_wo^T R_pad
             off = (pads[active, :3, 3] - t_wo) @ rot_wo                             # R_wo^T (t_pad - t_wo)
             q = (self.taxels_local[active] @ rot.transpose(0, 2, 1) + off[:, None]).reshape(-1, 3)
-            field = field_for(samples, margin=s)
+            field = self._field(samples)
             ids = field.nearest(q)
             rows = np.flatnonzero(ids >= 0)   # the others read exactly 0 (see tactile_field)
             if rows.size:
@@ -207,18 +277,51 @@ class TactileSensor:
         return TactileReading(pressure=pressure.reshape(self.n_pads, r, r), points_world=points,
                               contact_mask=contact)
 
-    def _measure_compiled(self, pads: np.ndarray, obj: np.ndarray, active: np.ndarray, samples: "ObjectSamples",
-                          pressure: np.ndarray, points: np.ndarray, contact: np.ndarray) -> None:
-        """The numba path of :meth:`measure` (:mod:`vihope_env.tactile_kernel`): fills the outputs."""
-        cfg = self.config
-        field = field_for(samples, margin=cfg.sensing_distance)
-        rot, pos = np.ascontiguousarray(obj[:3, :3]), np.ascontiguousarray(obj[:3, 3])
-        q, flat, vals = tactile_kernel.taxel_cells(self.taxels_local, pads, active, rot, pos, field.lo, field.inv_cell,
-                                                   field.hi_index, field.strides, field.index)
-        vals = field.resolve(flat, vals)
-        tactile_kernel.taxel_readings(q, vals, active, self.n_taxels, field.planes, field.tolerance, field.spacing,
-                                      cfg.sensing_distance, float(cfg.threshold), rot, pos, pressure.reshape(-1),
-                                      points, contact)
+    def _any_pad_reaches(self, pad_pos: np.ndarray, pose: np.ndarray, object_radius: float) -> bool:
+        """Whether a pad's bounding sphere (centres ``(P, 3)``) can reach the object (finite poses
+        only; non-finite ones answer True, for the kernel to report them)."""
+        gap = pad_pos - pose[:3]
+        dist = np.sqrt(np.add.reduce(gap * gap, axis=1))
+        return bool(not np.isfinite(dist).all() or (dist <= object_radius + self.pad_radius
+                                                      + self.config.sensing_distance).any())
+
+    def _zero_reading(self, with_camera: bool) -> TactileReading:
+        """A reading of no pressure anywhere."""
+        r, total = self.config.resolution, self.n_pads * self.n_taxels
+        return TactileReading(pressure=np.zeros((self.n_pads, r, r), np.float32),
+                              points_world=np.zeros((total, 3), np.float32), contact_mask=np.zeros(total, bool),
+                              points_camera=np.zeros((total, 3), np.float32) if with_camera else None)
+
+    def _measure_compiled(self, site_xpos: np.ndarray, site_xmat: np.ndarray, rows: np.ndarray, pose: np.ndarray,
+                          samples: "ObjectSamples", object_radius: float, cam: np.ndarray | None) -> TactileReading:
+        """The numba path of :meth:`measure_sites` (:mod:`vihope_env.tactile_kernel`)."""
+        cfg, n = self.config, self.n_taxels
+        last = self._last_field
+        if last is not None and last[0] is samples:
+            field = last[1]
+        else:
+            if cached_field(samples, cfg.sensing_distance) is None and not self._any_pad_reaches(
+                    site_xpos[rows], pose, object_radius):
+                return self._zero_reading(cam is not None)   # no grid is built for an object no pad reaches
+            field = self._field(samples)
+        status, q, flat, vals, active, rot, pos = tactile_kernel.taxel_cells(
+            self.taxels_local, site_xpos, site_xmat, rows, self.pad_radius, pose, object_radius,
+            cfg.sensing_distance, field.lo, field.inv_cell, field.hi_index, field.strides, field.index)
+        if status < 0:
+            raise ValueError(_KERNEL_ERRORS[status])
+        if status > 0:
+            vals = field.resolve(flat, vals)
+        pressure = np.zeros(self.n_pads * n, dtype=np.float32)
+        points = np.zeros((self.n_pads * n, 3), dtype=np.float32)
+        contact = np.zeros(self.n_pads * n, dtype=bool)
+        points_cam = np.zeros((0 if cam is None else self.n_pads * n, 3), dtype=np.float32)
+        if active.size:
+            tactile_kernel.taxel_readings(q, vals, active, n, field.planes, field.tolerance, field.spacing,
+                                          cfg.sensing_distance, float(cfg.threshold), rot, pos, pressure, points,
+                                          contact, _NO_CAMERA if cam is None else cam[:3], points_cam)
+        r = cfg.resolution
+        return TactileReading(pressure=pressure.reshape(self.n_pads, r, r), points_world=points, contact_mask=contact,
+                              points_camera=None if cam is None else points_cam)
 
     def _pressure(self, q: np.ndarray, ids: np.ndarray, field: NearestSampleField
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

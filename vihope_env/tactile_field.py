@@ -27,7 +27,7 @@ import numpy as np
 if TYPE_CHECKING:
     from vihope_env.objects.samples import ObjectSamples
 
-__all__ = ["NearestSampleField", "field_for", "sample_spacing"]
+__all__ = ["NearestSampleField", "cached_field", "field_for", "sample_spacing"]
 
 UNFILLED = -2
 ZERO = -1
@@ -203,6 +203,12 @@ def field_for(samples: "ObjectSamples", margin: float) -> NearestSampleField:
     if margin not in per:
         per[margin] = NearestSampleField(samples, margin)
     return per[margin]
+
+
+def cached_field(samples: "ObjectSamples", margin: float) -> NearestSampleField | None:
+    """The field :func:`field_for` has built for ``samples`` and ``margin``, or None (nothing is built)."""
+    per = _FIELDS.get(samples)
+    return None if per is None else per.get(margin)
 
 
 def sample_spacing(samples: "ObjectSamples") -> float:
