@@ -79,3 +79,31 @@ def test_tactile_backends_are_paired_in_one_process():
     assert numba_env.unwrapped._tactile.compiled and not numpy_env.unwrapped._tactile.compiled
     numba_env.close()
     numpy_env.close()
+
+
+def test_perf_compare_pairs_two_checkouts(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    import pytest
+
+    import vihope_env
+    from vihope_env.bench.perf_compare import compare_checkouts
+    from vihope_env.cli.bench import main
+
+    repo = Path(vihope_env.__file__).resolve().parents[1]
+    other = tmp_path / "other"
+    shutil.copytree(repo / "vihope_env", other / "vihope_env", ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("vihope", "assets", "tasks"):
+        (other / name).symlink_to(repo / name)
+    out = compare_checkouts(other, pairs=2, steps=5)
+    assert out["baseline_steps_per_s"] > 0 and out["steps_per_s"] > 0
+    lo, hi = out["speedup_quartiles"]
+    assert 0 < lo <= out["speedup_median"] <= hi
+    assert out["make_kwargs"] == {"modalities": ["tactile", "proprio"]}
+    with pytest.raises(ValueError, match="this checkout"):
+        compare_checkouts(repo, pairs=1, steps=1)
+    with pytest.raises(ValueError, match="holding vihope_env/__init__.py"):
+        compare_checkouts(tmp_path, pairs=1, steps=1)
+    assert main(["perf-compare", "--baseline", str(other), "--pairs", "1", "--steps", "2"]) == 0
+    assert '"speedup_median"' in capsys.readouterr().out

@@ -1,4 +1,4 @@
-"""``vihope-bench``: speed (perf), estimator latency (latency) and the tracking benchmark (track)."""
+"""``vihope-bench``: speed (perf, perf-compare), estimator latency (latency) and the tracking benchmark (track)."""
 
 from __future__ import annotations
 
@@ -50,10 +50,11 @@ def main(argv: list[str] | None = None) -> int:
 def _extra_commands():
     """Sub-commands that live in their own modules (latency, track)."""
     from vihope_env.bench.latency import add_latency_command
+    from vihope_env.bench.perf_compare import add_perf_compare_command
     from vihope_env.bench.track import add_track_command
     from vihope_env.bench.tune import add_tune_command
 
-    return [add_latency_command, add_track_command, add_tune_command]
+    return [add_latency_command, add_perf_compare_command, add_track_command, add_tune_command]
 
 
 if __name__ == "__main__":
