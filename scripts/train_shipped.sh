@@ -34,7 +34,7 @@ done
 vihope-train "${common[@]}" --out $R/no_vis_mlp --ablation no_vis_mlp --ae-epochs 0 --gan-epochs 0 \
              --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
              --export assets/checkpoints/no_vis_mlp.pt
-vihope-train --data "$DATA" --preset default --pose-epochs 12 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
+vihope-train --data "$DATA" --preset default --pose-epochs 34 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 6 --e2e-epochs 4 --threads 1 --no-progress \
              --out $R/densefusion --model densefusion --export assets/checkpoints/densefusion.pt
