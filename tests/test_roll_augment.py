@@ -3,7 +3,6 @@ pose, image and crop box agree), a zero roll changes nothing, and bad input is r
 
 import math
 
-import numpy as np
 import pytest
 import torch
 

@@ -13,17 +13,15 @@ the median of the per-pair ratios.
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
 import sys
-import tempfile
 import time
 from typing import Any
 
 import numpy as np
 
 from vihope_env import tactile_kernel
+from vihope_env.bench.block_server import BLOCK_LOOP, BlockServer
 
 __all__ = ["measure_env", "measure_paired", "measure_tactile_backends", "run_perf"]
 
@@ -40,19 +38,7 @@ for _ in range(20):
     env.step(zero)
 import mujoco
 print(json.dumps({"ready": True, "mujoco": mujoco.__version__}), flush=True)
-for line in sys.stdin:
-    steps = int(line)
-    if steps <= 0:
-        break
-    spent = 0.0
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        _, _, term, trunc, _ = env.step(zero)
-        spent += time.perf_counter() - t0
-        if term or trunc:
-            env.reset()
-    print(json.dumps({"steps_per_s": steps / spent}), flush=True)
-"""
+""" + BLOCK_LOOP
 
 
 def _timed_block(env, action: np.ndarray, steps: int) -> float:
@@ -68,36 +54,6 @@ def _timed_block(env, action: np.ndarray, steps: int) -> float:
     return steps / spent
 
 
-class _PeerServer:
-    """The peer env in a child process that runs blocks of steps on request (see the module)."""
-
-    def __init__(self, python: str) -> None:
-        self._stderr = tempfile.TemporaryFile(mode="w+")   # a file, not a pipe: warnings cannot block the peer
-        self.proc = subprocess.Popen([python, "-c", _PEER_SERVER % PEER_ID], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=self._stderr, text=True)
-        hello = self.proc.stdout.readline()
-        if not hello:
-            self.proc.wait(timeout=60)
-            self._stderr.seek(0)
-            err = (self._stderr.read().strip().splitlines() or ["unknown error"])[-1]
-            self._stderr.close()
-            raise RuntimeError(f"{PEER_ID} not runnable with {python}: {err}")
-        self.mujoco = json.loads(hello)["mujoco"]
-
-    def block(self, steps: int) -> float:
-        """env.step/s of one block of ``steps`` peer steps."""
-        self.proc.stdin.write(f"{steps}\n")
-        self.proc.stdin.flush()
-        return float(json.loads(self.proc.stdout.readline())["steps_per_s"])
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.stdin.write("0\n")
-            self.proc.stdin.flush()
-            self.proc.wait(timeout=60)
-        self._stderr.close()
-
-
 def measure_paired(python: str | None = None, steps: int = 200, peer_steps: int = 500, repeats: int = 5,
                    **make_kwargs: Any) -> dict[str, Any]:
     """Our env (``make_kwargs``) and the peer in alternating blocks; medians and the paired ratio.
@@ -106,7 +62,7 @@ def measure_paired(python: str | None = None, steps: int = 200, peer_steps: int 
     """
     python = python or default_peer_python()
     try:
-        peer = _PeerServer(python)
+        peer = BlockServer([python, "-c", _PEER_SERVER % PEER_ID], f"{PEER_ID} not runnable with {python}")
     except (OSError, RuntimeError, ValueError) as exc:
         return {"available": False, "reason": str(exc)}
     env, zero = _warm_env(**make_kwargs)
@@ -119,7 +75,7 @@ def measure_paired(python: str | None = None, steps: int = 200, peer_steps: int 
         env.close()
         peer.close()
     ratios = np.array(ours) / np.array(theirs)
-    return {"available": True, "python": python, "mujoco": peer.mujoco,
+    return {"available": True, "python": python, "mujoco": peer.hello["mujoco"],
             "ours_steps_per_s": float(np.median(ours)), "peer_steps_per_s": float(np.median(theirs)),
             "ratio_median": float(np.median(ratios)), "ratios": [round(float(r), 3) for r in ratios]}
 

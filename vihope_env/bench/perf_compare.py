@@ -14,13 +14,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from vihope_env.bench.block_server import BLOCK_LOOP, BlockServer
 
 __all__ = ["compare_checkouts", "add_perf_compare_command", "PHYSICS_TACTILE"]
 
@@ -37,54 +38,16 @@ zero = np.zeros(env.action_space.shape, np.float32)
 for _ in range(50):
     env.step(zero)
 print(json.dumps({"package": vihope_env.__file__}), flush=True)
-for line in sys.stdin:
-    steps = int(line)
-    if steps <= 0:
-        break
-    spent = 0.0
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        _, _, term, trunc, _ = env.step(zero)
-        spent += time.perf_counter() - t0
-        if term or trunc:
-            env.reset()
-    print(json.dumps({"steps_per_s": steps / spent}), flush=True)
-"""
+""" + BLOCK_LOOP
 
 
-class _EnvServer:
-    """One checkout's env in a child process, stepping blocks on request."""
-
-    def __init__(self, checkout: Path | None, make_kwargs: dict[str, Any]) -> None:
-        env = dict(os.environ)
-        if checkout is not None:
-            env["PYTHONPATH"] = os.pathsep.join([str(checkout), *filter(None, [env.get("PYTHONPATH")])])
-        self._cwd = tempfile.TemporaryDirectory()   # not the repo: '' on sys.path must not shadow the checkout
-        self._stderr = tempfile.TemporaryFile(mode="w+")
-        self.proc = subprocess.Popen([sys.executable, "-c", _SERVER, json.dumps(make_kwargs)], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=self._stderr, text=True, env=env,
-                                     cwd=self._cwd.name)
-        hello = self.proc.stdout.readline()
-        if not hello:
-            self.proc.wait(timeout=60)
-            self._stderr.seek(0)
-            err = (self._stderr.read().strip().splitlines() or ["unknown error"])[-1]
-            self.close()
-            raise RuntimeError(f"the environment of {checkout or 'this checkout'} did not start: {err}")
-        self.package = json.loads(hello)["package"]
-
-    def block(self, steps: int) -> float:
-        self.proc.stdin.write(f"{steps}\n")
-        self.proc.stdin.flush()
-        return float(json.loads(self.proc.stdout.readline())["steps_per_s"])
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.stdin.write("0\n")
-            self.proc.stdin.flush()
-            self.proc.wait(timeout=60)
-        self._stderr.close()
-        self._cwd.cleanup()
+def _env_server(checkout: Path | None, make_kwargs: dict[str, Any], cwd: str) -> BlockServer:
+    """One checkout's env (None: the one this Python imports) in a child process run in ``cwd``."""
+    env = dict(os.environ)
+    if checkout is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(checkout), *filter(None, [env.get("PYTHONPATH")])])
+    return BlockServer([sys.executable, "-c", _SERVER, json.dumps(make_kwargs)],
+                       f"the environment of {checkout or 'this checkout'} did not start", env=env, cwd=cwd)
 
 
 def compare_checkouts(baseline: str | Path, pairs: int = 30, steps: int = 300,
@@ -109,17 +72,20 @@ def compare_checkouts(baseline: str | Path, pairs: int = 30, steps: int = 300,
     if Path(vihope_env.__file__).resolve().parents[1] == root:
         raise ValueError(f"{root} is the checkout this Python imports; is this checkout the baseline?")
     make_kwargs = PHYSICS_TACTILE if make_kwargs is None else make_kwargs
-    servers = [_EnvServer(root, make_kwargs), _EnvServer(None, make_kwargs)]
-    try:
-        if Path(servers[0].package).resolve() == Path(servers[1].package).resolve():
-            raise ValueError(f"both sides imported {servers[1].package}: is {root} this checkout?")
-        rates: list[list[float]] = [[], []]
-        for _ in range(pairs):
-            for side, server in enumerate(servers):
-                rates[side].append(server.block(steps))
-    finally:
-        for server in servers:
-            server.close()
+    with tempfile.TemporaryDirectory() as cwd:   # not the repo: '' on sys.path must not shadow the checkout
+        servers = [_env_server(root, make_kwargs, cwd)]
+        try:
+            servers.append(_env_server(None, make_kwargs, cwd))
+            packages = [Path(server.hello["package"]).resolve() for server in servers]
+            if packages[0] == packages[1]:
+                raise ValueError(f"both sides imported {packages[1]}: is {root} this checkout?")
+            rates: list[list[float]] = [[], []]
+            for _ in range(pairs):
+                for side, server in enumerate(servers):
+                    rates[side].append(server.block(steps))
+        finally:
+            for server in servers:
+                server.close()
     base, ours = np.array(rates[0]), np.array(rates[1])
     ratio = ours / base
     return {"baseline": str(root), "make_kwargs": make_kwargs, "pairs": pairs, "steps": steps,

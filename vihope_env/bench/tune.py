@@ -11,8 +11,6 @@ import dataclasses
 import json
 from pathlib import Path
 
-import numpy as np
-
 __all__ = ["tune_on_validation", "add_tune_command", "DEFAULT_GRID"]
 
 DEFAULT_GRID = {
