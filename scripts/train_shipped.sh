@@ -41,4 +41,4 @@ vihope-train --data "$DATA" --preset default --pose-epochs 6 --e2e-epochs 4 --th
 vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --threads 1 --no-progress \
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
-vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
+vihope-bench tune-filter --suite standard --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
