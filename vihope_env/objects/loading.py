@@ -14,6 +14,7 @@ from vihope.symmetry import Symmetry
 from vihope_env.objects.procedural import build_procedural
 from vihope_env.objects.spec import ObjectSpec
 from vihope_env.objects.symmetries import default_symmetry, rotate_symmetry
+from vihope_env.objects.texture import load_textured_visual
 from vihope_env.objects.ycb_catalog import catalog_entry
 
 __all__ = ["load_mesh_object", "load_ycb_object", "ycb_mesh_candidates", "DEFAULT_DENSITY"]
@@ -51,11 +52,12 @@ def load_ycb_object(name: str, root: str | os.PathLike, *, scale: float, mass: f
         raise FileNotFoundError(f"no YCB mesh for {name!r}; tried: {', '.join(str(p) for p in tried)}")
     mesh, offset = _read_watertight(path, scale, repair)
     texture = path.parent / "texture_map.png"
+    visual = load_textured_visual(path, texture, scale, offset) if texture.is_file() else None
     symmetry = _symmetry_for(entry.name, mesh)
     return ObjectSpec(name=entry.name, mesh=mesh, collision_parts=_collision_parts(mesh),
                       visual_parts=((mesh, _GREY),), mass=entry.mass if mass is None else float(mass),
                       symmetry=symmetry, source="ycb", texture_path=str(texture) if texture.is_file() else None,
-                      origin_offset=offset)
+                      origin_offset=offset, visual_texture=visual)
 
 
 def _read_watertight(path: Path, scale: float, repair: bool) -> tuple[trimesh.Trimesh, tuple[float, float, float]]:
@@ -68,6 +70,8 @@ def _read_watertight(path: Path, scale: float, repair: bool) -> tuple[trimesh.Tr
         raise ValueError(f"could not read mesh {str(path)!r} ({exc}); expected a trimesh-readable .obj/.stl/.ply") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"mesh {str(path)!r} has no triangles; expected a closed triangle mesh")
+    # geometry only: with texture coordinates, trimesh keeps the vertices on UV seams apart (not watertight)
+    mesh = trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=True)
     if scale != 1.0:
         mesh.apply_scale(scale)
     if not mesh.is_watertight and repair:

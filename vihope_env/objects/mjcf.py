@@ -7,7 +7,8 @@ scene builder attaches it and adds the freejoint). The body carries:
   ``contype=conaffinity=1``, the given friction;
 - the visual parts: mesh geoms of class ``"visual"`` — ``group=2`` (MuJoCo Menagerie's convention:
   visible in the default viewer and renderer, which show groups 0-2), ``contype=conaffinity=0``,
-  mass-less, the part's RGBA;
+  mass-less, the part's RGBA; for a real YCB mesh whose texture was read, one textured mesh geom
+  instead (vertices, faces and ``texcoord`` in memory, a 2-D texture material);
 - an explicit ``inertial``: the spec's mass at the origin (the centre of mass) and the full inertia
   tensor of the mesh at uniform density, so geoms do not contribute mass.
 """
@@ -54,6 +55,15 @@ def object_mjcf(spec: ObjectSpec, *, friction: tuple[float, float, float] = (1.0
     for i, part in enumerate(spec.collision_parts):
         asset = root.asset.add("mesh", name=f"collision_{i}", file=_stl_asset(part))
         body.add("geom", name=f"collision_{i}", dclass=col, mesh=asset)
+    tex = spec.visual_texture
+    if tex is not None:   # a real YCB mesh with its texture map
+        image = root.asset.add("texture", name="object_texture", type="2d",
+                               file=mjcf.Asset(contents=tex.png, extension=".png"))
+        material = root.asset.add("material", name="object_material", texture=image)
+        asset = root.asset.add("mesh", name="visual_0", vertex=tex.vertices.reshape(-1), face=tex.faces.reshape(-1),
+                               texcoord=tex.uv.reshape(-1))
+        body.add("geom", name="visual_0", dclass=vis, mesh=asset, material=material, rgba=(1.0, 1.0, 1.0, 1.0))
+        return root
     for i, (part, rgba) in enumerate(spec.visual_parts):
         asset = root.asset.add("mesh", name=f"visual_{i}", file=_stl_asset(part))
         body.add("geom", name=f"visual_{i}", dclass=vis, mesh=asset, rgba=tuple(float(c) for c in rgba))

@@ -14,6 +14,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from vihope_env.objects.spec import ObjectSpec
+from vihope_env.objects.texture import texture_colors
 
 __all__ = ["ObjectSamples", "object_samples", "N_MODEL_POINTS", "sample_surface", "surface_colors"]
 
@@ -100,7 +101,8 @@ def _sample_interior(mesh: trimesh.Trimesh, n: int, rng: np.random.Generator) ->
 
 def surface_colors(spec: ObjectSpec, points: np.ndarray, samples_per_part: int = 20000, seed: int = 0) -> np.ndarray:
     """``(N, 3)`` RGB in [0, 1] of object-frame surface ``points``: the colour of the visual part
-    (:attr:`ObjectSpec.visual_parts`) nearest to each point.
+    (:attr:`ObjectSpec.visual_parts`) nearest to each point, or of the texture of a textured YCB
+    mesh (:func:`vihope_env.objects.texture.texture_colors`).
 
     Each part is sampled densely; a point on the outer surface is nearest to samples of the part it
     lies on (the flat faces where the parts were cut apart lie inside the object and only meet the
@@ -109,6 +111,8 @@ def surface_colors(spec: ObjectSpec, points: np.ndarray, samples_per_part: int =
     points = np.asarray(points, np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must be (N, 3), got {points.shape}")
+    if spec.visual_texture is not None:
+        return texture_colors(spec.visual_texture, points)
     rng = np.random.default_rng(seed)
     rgb = np.array([c[:3] for _, c in spec.visual_parts], np.float64)
     if len(spec.visual_parts) == 1:

@@ -19,6 +19,7 @@ import trimesh
 from vihope.symmetry import Symmetry
 from vihope_env.objects.procedural import build_procedural, split_visual_parts
 from vihope_env.objects.symmetries import default_symmetry
+from vihope_env.objects.texture import TexturedVisual
 from vihope_env.objects.ycb_catalog import catalog_entry
 
 __all__ = ["ObjectSpec", "load_object", "SOURCES"]
@@ -42,6 +43,8 @@ class ObjectSpec:
         symmetry: rotational symmetry metadata (object frame).
         source: ``"procedural"``, ``"mesh"`` or ``"ycb"``.
         texture_path: texture image of a real YCB mesh, if found (None otherwise).
+        visual_texture: the textured surface drawn instead of ``visual_parts`` when the texture was
+            read (:class:`vihope_env.objects.texture.TexturedVisual`); None otherwise.
         origin_offset: ``(3,)`` translation (m) that was added to the file's coordinates to put the
             centre of mass at the origin (zeros for procedural objects).
     """
@@ -55,6 +58,7 @@ class ObjectSpec:
     source: str
     texture_path: str | None = None
     origin_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    visual_texture: TexturedVisual | None = None
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
