@@ -34,11 +34,11 @@ done
 vihope-train "${common[@]}" --out $R/no_vis_mlp --ablation no_vis_mlp --ae-epochs 0 --gan-epochs 0 \
              --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
              --export assets/checkpoints/no_vis_mlp.pt
-vihope-train --data "$DATA" --preset default --pose-epochs 34 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
+vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 34 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
              --out $R/densefusion --model densefusion --export assets/checkpoints/densefusion.pt
 vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --threads 1 --no-progress \
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
-vihope-bench tune-filter --suite standard --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
+vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
