@@ -94,6 +94,7 @@ def test_unreadable_texture_falls_back_to_grey(tmp_path):
     folder = tmp_path / "009_gelatin_box" / "google_16k"
     _write_textured_box(folder, np.asarray(load_object("gelatin_box").mesh.extents) / 2)
     (folder / "texture_map.png").write_bytes(b"\x89PNG")
-    with pytest.warns(UserWarning, match="could not be read"):
+    with pytest.warns(UserWarning) as record:
         spec = load_object("gelatin_box", ycb_root=tmp_path)
+    assert any("could not be read" in str(w.message) for w in record)
     assert spec.visual_texture is None and spec.texture_path == str(folder / "texture_map.png")
