@@ -27,7 +27,7 @@ from vihope_env.objects.spec import ObjectSpec
 from vihope_env.scene import (CAMERA_NAME, OBJECT_BODY, SceneConfig, SceneIds, appearance_fields, build_scene,
                               home_wrist_pose, randomize_appearance, set_appearance_fields)
 from vihope_env.sim_config import SimConfig
-from vihope_env.step_kernels import object_dropped, substep_wrist_poses
+from vihope_env.step_kernels import object_dropped, object_offset_in_palm, substep_wrist_poses
 
 __all__ = ["SimConfig", "InHandSim"]
 
@@ -269,9 +269,8 @@ class InHandSim:
 
     def _object_offset_in_palm(self) -> np.ndarray:
         """(3,) object centre minus the palm's grasp centre, in the palm frame (m)."""
-        b = self.palm_body_id
-        p = self.data.qpos[self._object_qpos:self._object_qpos + 3]
-        return self.data.xmat[b].reshape(3, 3).T @ (p - self.grasp_center_world())
+        d, b, a = self.data, self.palm_body_id, self._object_qpos
+        return object_offset_in_palm(d.qpos[a:a + 3], d.xpos[b], d.xmat[b], HC.GRASP_CENTER_IN_PALM)
 
     def object_dropped(self) -> bool:
         """True when the object's centre is farther than ``drop_distance`` from where the palm held

@@ -8,7 +8,8 @@ the busiest of those calls (see :mod:`vihope_env.jit` for the fallback without n
   the numpy expression it replaced computed on these machines, so rollouts are unchanged.
 - :func:`pose_in_camera`: a world pose into the camera frame by one quaternion product (it was two
   matrix conversions); the result agrees with the matrix route to ~1e-16.
-- :func:`object_dropped`: the drop test of every step in one pass (it was ten array calls).
+- :func:`object_dropped`: the drop test of every step in one pass (it was ten array calls), on
+  :func:`object_offset_in_palm`, which also gives the held offset it is measured from.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 
 from vihope_env.jit import njit
 
-__all__ = ["substep_wrist_poses", "pose_in_camera", "object_dropped"]
+__all__ = ["substep_wrist_poses", "pose_in_camera", "object_offset_in_palm", "object_dropped"]
 
 
 @njit
@@ -71,26 +72,37 @@ def pose_in_camera(rot_cw, t_cw, q_cw, pos, quat):
 
 
 @njit
-def object_dropped(obj_pos, palm_pos, palm_rot, center_in_palm, held_offset, drop_distance, geom_xpos, hand_geoms,
-                   object_radius):
-    """True when the object's centre ``obj_pos (3,)`` has moved more than ``drop_distance`` (m) from
-    where the palm held it (``held_offset (3,)``, palm frame, from the grasp centre
-    ``center_in_palm (3,)``), or lies more than ``object_radius`` below every hand geom.
-
-    Args:
-        palm_pos, palm_rot: the palm's world position ``(3,)`` and row-major rotation ``(9,)``.
-        geom_xpos, hand_geoms: MuJoCo's ``data.geom_xpos (G, 3)`` and the hand's geom ids ``(H,)``.
-    """
-    moved2 = 0.0
+def object_offset_in_palm(obj_pos, palm_pos, palm_rot, center_in_palm):
+    """``(3,)`` object centre ``obj_pos (3,)`` minus the palm's grasp centre ``center_in_palm (3,)``,
+    in the palm frame (m); the palm's world position ``(3,)`` and row-major rotation ``(9,)``."""
     centre = np.empty(3)
     for i in range(3):
         centre[i] = palm_pos[i] + (palm_rot[3 * i] * center_in_palm[0] + palm_rot[3 * i + 1] * center_in_palm[1]
                                    + palm_rot[3 * i + 2] * center_in_palm[2])
-    for j in range(3):   # palm frame: R^T (p - centre)
+    out = np.empty(3)
+    for j in range(3):   # R^T (p - centre)
         off = 0.0
         for i in range(3):
             off += palm_rot[3 * i + j] * (obj_pos[i] - centre[i])
-        moved2 += (off - held_offset[j]) ** 2
+        out[j] = off
+    return out
+
+
+@njit
+def object_dropped(obj_pos, palm_pos, palm_rot, center_in_palm, held_offset, drop_distance, geom_xpos, hand_geoms,
+                   object_radius):
+    """True when the object's centre ``obj_pos (3,)`` has moved more than ``drop_distance`` (m) from
+    where the palm held it (``held_offset (3,)``, :func:`object_offset_in_palm` at the grasp), or
+    lies more than ``object_radius`` below every hand geom.
+
+    Args:
+        palm_pos, palm_rot, center_in_palm: as :func:`object_offset_in_palm`.
+        geom_xpos, hand_geoms: MuJoCo's ``data.geom_xpos (G, 3)`` and the hand's geom ids ``(H,)``.
+    """
+    offset = object_offset_in_palm(obj_pos, palm_pos, palm_rot, center_in_palm)
+    moved2 = 0.0
+    for j in range(3):
+        moved2 += (offset[j] - held_offset[j]) ** 2
     if math.sqrt(moved2) > drop_distance:
         return True
     lowest = math.inf

@@ -245,13 +245,11 @@ class TactileSensor:
     def _measure_numpy(self, pads: np.ndarray, obj: np.ndarray, samples: "ObjectSamples",
                        object_radius: float) -> TactileReading:
         """The numpy path: pads ``(P, 4, 4)`` and object ``(4, 4)`` world poses, both finite."""
-        r, n, s = self.config.resolution, self.n_taxels, self.config.sensing_distance
+        r, n = self.config.resolution, self.n_taxels
         pressure = np.zeros((self.n_pads, n), dtype=np.float32)
         points = np.zeros((self.n_pads * n, 3), dtype=np.float32)
         contact = np.zeros(self.n_pads * n, dtype=bool)
-        reach = object_radius + self.pad_radius + s
-        gap = pads[:, :3, 3] - obj[:3, 3]
-        active = np.flatnonzero(np.sqrt(np.add.reduce(gap * gap, axis=1)) <= reach)   # = np.linalg.norm(axis=1)
+        active = np.flatnonzero(self._pads_in_reach(pads[:, :3, 3], obj[:3, 3], object_radius))
         if active.size:
             rot_wo, t_wo = obj[:3, :3], obj[:3, 3]
             rot = rot_wo.T @ pads[active, :3, :3]                                   # R_wo^T R_pad
@@ -277,13 +275,18 @@ class TactileSensor:
         return TactileReading(pressure=pressure.reshape(self.n_pads, r, r), points_world=points,
                               contact_mask=contact)
 
+    def _pads_in_reach(self, pad_pos: np.ndarray, obj_pos: np.ndarray, object_radius: float) -> np.ndarray:
+        """``(P,)`` bool: the pads (centres ``(P, 3)``) whose bounding sphere can reach the object's
+        bounding sphere about ``obj_pos (3,)`` (the same test as :func:`tactile_kernel.taxel_cells`)."""
+        gap = pad_pos - obj_pos
+        dist = np.sqrt(np.add.reduce(gap * gap, axis=1))   # = np.linalg.norm(axis=1)
+        return dist <= object_radius + self.pad_radius + self.config.sensing_distance
+
     def _any_pad_reaches(self, pad_pos: np.ndarray, pose: np.ndarray, object_radius: float) -> bool:
-        """Whether a pad's bounding sphere (centres ``(P, 3)``) can reach the object (finite poses
-        only; non-finite ones answer True, for the kernel to report them)."""
-        gap = pad_pos - pose[:3]
-        dist = np.sqrt(np.add.reduce(gap * gap, axis=1))
-        return bool(not np.isfinite(dist).all() or (dist <= object_radius + self.pad_radius
-                                                      + self.config.sensing_distance).any())
+        """Whether a pad can reach the object; True for non-finite poses, for the kernel to report them."""
+        if not (np.isfinite(pad_pos).all() and np.isfinite(pose[:3]).all()):
+            return True
+        return bool(self._pads_in_reach(pad_pos, pose[:3], object_radius).any())
 
     def _zero_reading(self, with_camera: bool) -> TactileReading:
         """A reading of no pressure anywhere."""
@@ -296,14 +299,10 @@ class TactileSensor:
                           samples: "ObjectSamples", object_radius: float, cam: np.ndarray | None) -> TactileReading:
         """The numba path of :meth:`measure_sites` (:mod:`vihope_env.tactile_kernel`)."""
         cfg, n = self.config, self.n_taxels
-        last = self._last_field
-        if last is not None and last[0] is samples:
-            field = last[1]
-        else:
-            if cached_field(samples, cfg.sensing_distance) is None and not self._any_pad_reaches(
-                    site_xpos[rows], pose, object_radius):
-                return self._zero_reading(cam is not None)   # no grid is built for an object no pad reaches
-            field = self._field(samples)
+        if cached_field(samples, cfg.sensing_distance) is None and not self._any_pad_reaches(
+                site_xpos[rows], pose, object_radius):
+            return self._zero_reading(cam is not None)   # no grid is built for an object no pad reaches
+        field = self._field(samples)
         status, q, flat, vals, active, rot, pos = tactile_kernel.taxel_cells(
             self.taxels_local, site_xpos, site_xmat, rows, self.pad_radius, pose, object_radius,
             cfg.sensing_distance, field.lo, field.inv_cell, field.hi_index, field.strides, field.index)

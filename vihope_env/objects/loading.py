@@ -52,11 +52,12 @@ def load_ycb_object(name: str, root: str | os.PathLike, *, scale: float, mass: f
         raise FileNotFoundError(f"no YCB mesh for {name!r}; tried: {', '.join(str(p) for p in tried)}")
     mesh, offset = _read_watertight(path, scale, repair)
     texture = path.parent / "texture_map.png"
-    visual = load_textured_visual(path, texture, scale, offset) if texture.is_file() else None
+    texture = texture if texture.is_file() else None
+    visual = None if texture is None else load_textured_visual(path, texture, scale, offset)
     symmetry = _symmetry_for(entry.name, mesh)
     return ObjectSpec(name=entry.name, mesh=mesh, collision_parts=_collision_parts(mesh),
                       visual_parts=((mesh, _GREY),), mass=entry.mass if mass is None else float(mass),
-                      symmetry=symmetry, source="ycb", texture_path=str(texture) if texture.is_file() else None,
+                      symmetry=symmetry, source="ycb", texture_path=None if texture is None else str(texture),
                       origin_offset=offset, visual_texture=visual)
 
 

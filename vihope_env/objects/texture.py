@@ -30,8 +30,7 @@ class TexturedVisual:
         vertices: ``(V, 3)`` m, object frame; faces: ``(F, 3)`` int vertex indices.
         uv: ``(V, 2)`` texture coordinates in [0, 1] (OpenGL convention: v = 0 at the image bottom).
         image: ``(H, W, 3)`` uint8 RGB texture.
-        png: the texture encoded as PNG (what MuJoCo is given).
-        path: the texture file it was read from.
+        png: the texture encoded as PNG (what MuJoCo is given: exactly the decoded RGB image).
     """
 
     vertices: np.ndarray
@@ -39,7 +38,6 @@ class TexturedVisual:
     uv: np.ndarray
     image: np.ndarray
     png: bytes
-    path: str
 
     def __post_init__(self) -> None:
         v, f, uv, im = self.vertices, self.faces, self.uv, self.image
@@ -74,8 +72,7 @@ def load_textured_visual(mesh_path: str | Path, texture_path: str | Path, scale:
     buffer = io.BytesIO()
     Image.fromarray(image).save(buffer, format="PNG")
     return TexturedVisual(vertices=vertices, faces=np.asarray(mesh.faces, np.int64),
-                          uv=np.mod(np.asarray(uv, np.float64), 1.0), image=image, png=buffer.getvalue(),
-                          path=str(texture_path))
+                          uv=np.mod(np.asarray(uv, np.float64), 1.0), image=image, png=buffer.getvalue())
 
 
 def texture_colors(visual: TexturedVisual, points: np.ndarray) -> np.ndarray:
