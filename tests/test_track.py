@@ -123,3 +123,29 @@ def test_sweeps_batch_learned_methods_and_reuse_the_main_run(tmp_path):
     batched = np.stack([e.pose for e in raw_estimates(est, traj)])
     single = np.stack([e.pose for e in run_on_trajectory(est, traj, None)[0]])
     np.testing.assert_allclose(batched, single, atol=1e-5)
+
+
+def test_sweeps_on_a_subset_of_trajectories(tmp_path):
+    """``sweep_trajectories_per_object`` runs both sweeps on each object's first trajectories only:
+    every sweep entry, the main resolution's included, counts their frames alone, and the report
+    says so; out-of-range values are refused."""
+    from vihope_env.bench.track import run_track
+
+    text = SWEEP.replace("trajectories_per_object = 1", "trajectories_per_object = 2\nsweep_trajectories_per_object = 1")
+    text = text[:text.index("[[methods]]")] + '[[methods]]\nname = "ICP"\nkind = "icp"\n'
+    path = tmp_path / "subset.toml"
+    path.write_text(text)
+    res = run_track(str(path), tmp_path / "report", progress=False)
+    assert res["trajectories"] == 2 and res["sweep_trajectories"] == 1
+    one_traj = res["frames"] // 2    # both trajectories run the suite's 12 steps (+ reset): none dropped
+    assert res["dropped"] == 0 and res["frames"] == 2 * one_traj
+    for budget in ("0", "20"):
+        assert res["tactile_budget_sweep"]["ICP"][budget]["frames"] == one_traj
+    by_res = res["tactile_resolution_sweep"]["ICP"]
+    assert by_res["4"]["frames"] == by_res["8"]["frames"] == one_traj
+    assert res["methods"]["ICP"]["raw"]["frames"] == 2 * one_traj
+    assert "first 1 of its 2 trajectories" in (tmp_path / "report" / "report.md").read_text()
+    for bad in ("3", "0", '"two"'):
+        path.write_text(text.replace("sweep_trajectories_per_object = 1", f"sweep_trajectories_per_object = {bad}"))
+        with pytest.raises(ValueError, match="sweep_trajectories_per_object must be in"):
+            load_suite(str(path))

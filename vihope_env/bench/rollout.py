@@ -44,8 +44,12 @@ def suite_seeds(suite, object_name: str) -> list[int]:
     return [int(s) for s in object_seeds(suite.seed_split, oid, suite.trajectories_per_object, suite.base_seed)]
 
 
-def record_trajectories(suite, tactile_resolution: int, progress=None) -> list[RecordedTrajectory]:
-    """Roll every (object, seed) of ``suite`` with zero actions at one tactile resolution."""
+def record_trajectories(suite, tactile_resolution: int, progress=None,
+                        per_object: int | None = None) -> list[RecordedTrajectory]:
+    """Roll every (object, seed) of ``suite`` with zero actions at one tactile resolution.
+
+    ``per_object``: only each object's first that many seeds (None = all ``trajectories_per_object``).
+    """
     import gymnasium as gym
     import vihope_env  # noqa: F401
     from vihope_env.frames import frame_from_obs
@@ -56,7 +60,7 @@ def record_trajectories(suite, tactile_resolution: int, progress=None) -> list[R
                        tactile_resolution=tactile_resolution, image_size=suite.image_size,
                        max_episode_steps=suite.steps + 1, **suite.env_options)
         zero = np.zeros(env.action_space.shape, np.float32)
-        for seed in suite_seeds(suite, name):
+        for seed in suite_seeds(suite, name)[:per_object]:
             t0 = time.perf_counter()
             obs, info = env.reset(seed=seed)
             times = [(time.perf_counter() - t0) * 1e3]

@@ -60,6 +60,10 @@ class TrackingSuite:
     loop_rate_steps: int = 50
     #: extra ``gym.make`` keyword arguments of the suite's env (sensor noise), from :data:`ENV_OPTIONS`.
     env_options: dict[str, Any] = field(default_factory=dict)
+    #: trajectories per object the two sweeps (tactile budget, tactile resolution) run on: the first
+    #: ones of the main run's; None = all of them. The sweeps re-run every method once per budget and
+    #: resolution, so on a large suite they cost many times the main table.
+    sweep_trajectories_per_object: int | None = None
 
     def __post_init__(self) -> None:
         if self.trajectories_per_object < 1:
@@ -76,12 +80,23 @@ class TrackingSuite:
             raise ValueError(f"suite {self.name}: occlusion_bins must be >= 2 increasing edges, got {edges}")
         if not self.methods:
             raise ValueError(f"suite {self.name}: no methods")
+        n = self.sweep_trajectories_per_object
+        if n is not None and (not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= self.trajectories_per_object):
+            raise ValueError(f"suite {self.name}: sweep_trajectories_per_object must be in [1, "
+                             f"trajectories_per_object = {self.trajectories_per_object}], got {n!r}; "
+                             "leave it out to sweep every trajectory")
+
+    @property
+    def sweep_trajectories(self) -> int:
+        """Trajectories per object that the sweeps use."""
+        n = self.sweep_trajectories_per_object
+        return self.trajectories_per_object if n is None else n
 
 
 _KNOWN_KEYS = {"name", "description", "env_id", "objects", "trajectories_per_object", "steps",
                "trajectory_kind", "seed_split", "base_seed", "image_size", "tactile_resolutions",
                "tactile_point_budgets", "occlusion_bins", "methods", "time_series_trajectories",
-               "loop_rate_steps", "env_options"}
+               "loop_rate_steps", "env_options", "sweep_trajectories_per_object"}
 #: What a suite's ``[env_options]`` table may set (``ViHOPE-InHand-v0`` keyword arguments).
 ENV_OPTIONS = ("mask_noise", "depth_noise", "depth_dropout", "tactile_threshold")
 
@@ -124,4 +139,5 @@ def load_suite(name_or_path: str) -> TrackingSuite:
         tactile_point_budgets=tuple(int(b) for b in raw.get("tactile_point_budgets", ())),
         occlusion_bins=tuple(float(x) for x in raw.get("occlusion_bins", (0.0, 0.25, 0.5, 0.75, 1.0))),
         methods=tuple(methods), time_series_trajectories=int(raw.get("time_series_trajectories", 3)),
-        loop_rate_steps=int(raw.get("loop_rate_steps", 50)), env_options=env_options)
+        loop_rate_steps=int(raw.get("loop_rate_steps", 50)), env_options=env_options,
+        sweep_trajectories_per_object=raw.get("sweep_trajectories_per_object"))

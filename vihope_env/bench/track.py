@@ -130,9 +130,13 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
         flt_flip = entry["filtered"]["symmetric_objects"]["flip_rate"]
         entry["flip_reduction_symmetric"] = (1.0 - flt_flip / raw_flip) if raw_flip and raw_flip > 0 else None
         results["methods"][name] = entry
-    bar = tqdm(total=_sweep_size(suite, methods, trajs), desc="sweeps", disable=not progress)
-    results["tactile_budget_sweep"] = _budget_sweep(suite, methods, trajs, model_pts, bar)
-    results["tactile_resolution_sweep"] = _resolution_sweep(suite, methods, per_method_errors, model_pts, bar)
+    in_sweep = _sweep_indices(trajs, suite.sweep_trajectories)
+    results["sweep_trajectories"] = len(in_sweep)
+    sweep_trajs = [trajs[i] for i in in_sweep]
+    sweep_raw = {name: [errs["raw"][i] for i in in_sweep] for name, errs in per_method_errors.items()}
+    bar = tqdm(total=_sweep_size(suite, methods, sweep_trajs), desc="sweeps", disable=not progress)
+    results["tactile_budget_sweep"] = _budget_sweep(suite, methods, sweep_trajs, model_pts, bar)
+    results["tactile_resolution_sweep"] = _resolution_sweep(suite, methods, sweep_raw, model_pts, bar)
     bar.close()
     results["loop_rate"] = _loop_rate(suite, methods, fcfg)
     results["seconds"] = round(time.perf_counter() - t_start, 1)
@@ -140,6 +144,17 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     write_json(out / "results.json", results)
     (out / "report.md").write_text(render_report(results, suite))
     return results
+
+
+def _sweep_indices(trajs, per_object: int) -> list[int]:
+    """Indices of each object's first ``per_object`` trajectories (the ones the sweeps rerun)."""
+    seen: dict[str, int] = {}
+    keep = []
+    for i, t in enumerate(trajs):
+        seen[t.object_name] = seen.get(t.object_name, 0) + 1
+        if seen[t.object_name] <= per_object:
+            keep.append(i)
+    return keep
 
 
 def _sweep_size(suite, methods, trajs) -> int:
@@ -167,17 +182,17 @@ def _budget_sweep(suite, methods, trajs, model_pts, bar) -> dict[str, Any]:
     return out
 
 
-def _resolution_sweep(suite, methods, per_method_errors, model_pts, bar) -> dict[str, Any]:
-    """Raw errors at each tactile resolution: the main one from the main run; each other one on
-    the suite's trajectories re-recorded at it (one resolution in memory at a time: the full suite's
-    frames at four resolutions would need some 15 GB)."""
+def _resolution_sweep(suite, methods, sweep_raw, model_pts, bar) -> dict[str, Any]:
+    """Raw errors at each tactile resolution: the main one from the main run's errors on the sweep's
+    trajectories (``sweep_raw``: method -> their FrameErrors); each other one on those trajectories
+    re-recorded at it (one resolution in memory at a time: the full suite's frames at four resolutions
+    would need some 15 GB)."""
     if len(suite.tactile_resolutions) < 2:
         return {}
     main_res = suite.tactile_resolutions[0]
-    out: dict[str, Any] = {name: {str(main_res): _summary(FrameErrors.concat(per_method_errors[name]["raw"]))}
-                           for name in methods}
+    out: dict[str, Any] = {name: {str(main_res): _summary(FrameErrors.concat(sweep_raw[name]))} for name in methods}
     for r in suite.tactile_resolutions[1:]:
-        trajs = record_trajectories(suite, r, bar)
+        trajs = record_trajectories(suite, r, bar, per_object=suite.sweep_trajectories)
         for name, est in methods.items():
             errs = []
             for t in trajs:
@@ -281,6 +296,11 @@ def render_report(results: dict[str, Any], suite) -> str:
     lines += ["## Closed loop rate", "", "env.step with rendering + estimate + filter through `ViHOPEObservation`; "
               f"env.step alone: {results['env_step_ms_median']:.2f} ms (median).", "",
               markdown_table(["Method", "Hz (median)", "ms/step"], rows), ""]
+    swept = results["tactile_budget_sweep"] or results["tactile_resolution_sweep"]
+    if swept and results["sweep_trajectories"] < results["trajectories"]:
+        lines += [f"The two sweeps below use each object's first {suite.sweep_trajectories} of its "
+                  f"{suite.trajectories_per_object} trajectories ({results['sweep_trajectories']} of "
+                  f"{results['trajectories']}; `sweep_trajectories_per_object`).", ""]
     if results["tactile_budget_sweep"]:
         rows = [[n, b, _mc(s["position"]), _mc(s["angular_sym"])] for n, d in results["tactile_budget_sweep"].items()
                 for b, s in d.items()]
