@@ -83,3 +83,19 @@ def test_cli_writes_one_split_identical_to_the_full_datasets(tmp_path):
     assert only == {f: h for f, h in full.items() if f.startswith("test")}
     with pytest.raises(SystemExit):
         main(common + ["--out", str(tmp_path / "bad"), "--splits", "tset"])
+
+
+def test_cli_bad_values_give_an_error_line_and_write_nothing(tmp_path, capsys):
+    """`--workers 0` and an out-of-range noise are refused with exit status 2 and a message naming
+    the value, before any folder is made (no traceback, no silent serial run)."""
+    from vihope_env.cli.data import main
+    from vihope_env.datagen import GeneratorConfig, generate_dataset
+
+    out = tmp_path / "never"
+    assert main(["generate", "--out", str(out), "--workers", "0"]) == 2
+    assert "workers must be an integer >= 1" in capsys.readouterr().err
+    assert main(["generate", "--out", str(out), "--mask-noise", "-1"]) == 2
+    assert "mask_noise must be in [0, 1], got -1.0" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        generate_dataset(out, GeneratorConfig(), workers=-2)

@@ -58,6 +58,14 @@ def test_shipped_suites_load():
         assert s.seed_split in ("val", "test") and s.methods
 
 
+def test_bench_cli_names_a_missing_suite_without_a_traceback(capsys):
+    from vihope_env.cli.bench import main
+
+    assert main(["track", "--suite", "nosuchsuite", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vihope-bench: error: tasks/tracking/nosuchsuite.toml not found; tried:")
+
+
 def test_suite_errors(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\nunknown_key = 1\n')

@@ -231,8 +231,14 @@ def _open_writer(root: str, config: GeneratorConfig):
 
 def generate_dataset(root: str | os.PathLike, config: GeneratorConfig, workers: int = 1,
                      progress: bool = True) -> dict[str, int]:
-    """Generate (or resume) the dataset at ``root``; returns counts per split of written samples."""
+    """Generate (or resume) the dataset at ``root``; returns counts per split of written samples.
+
+    ``workers``: processes rolling shards (1 = in this process).
+    """
     from tqdm import tqdm
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1 (1 = no worker processes), got {workers!r}")
 
     root = str(Path(root))
     writer = _open_writer(root, config)

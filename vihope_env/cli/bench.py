@@ -44,7 +44,11 @@ def main(argv: list[str] | None = None) -> int:
     for extra in _extra_commands():
         extra(sub)
     args = parser.parse_args(argv)
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except (ValueError, FileNotFoundError) as e:   # bad suite, missing checkpoint or peer: say so, no traceback
+        print(f"vihope-bench: error: {e}", file=sys.stderr)
+        return 2
 
 
 def _extra_commands():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 
 
@@ -42,11 +43,15 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(splits) - {"train", "val", "test"})
     if unknown or not splits:
         parser.error(f"--splits: expected a comma-separated subset of train,val,test, got {args.splits!r}")
-    config = dataclasses.replace(GeneratorConfig(), **overrides).scaled(SCALES[args.scale])
-    config = dataclasses.replace(config, **{f"{s}_trajectories": 0 for s in ("train", "val", "test")
-                                            if s not in splits})
     t0 = time.perf_counter()
-    counts = generate_dataset(args.out, config, workers=args.workers)
+    try:
+        config = dataclasses.replace(GeneratorConfig(), **overrides).scaled(SCALES[args.scale])
+        config = dataclasses.replace(config, **{f"{s}_trajectories": 0 for s in ("train", "val", "test")
+                                                if s not in splits})
+        counts = generate_dataset(args.out, config, workers=args.workers)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        print(f"vihope-data: error: {e}", file=sys.stderr)
+        return 2
     counts["seconds"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(counts))
     return 0
