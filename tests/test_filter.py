@@ -243,6 +243,11 @@ def test_tune_filter_prefers_gating_on_flipped_validation_data():
     no_gate = score_filter(PoseFilterConfig(gate_deg=179.9), trajectories)
     gated = score_filter(PoseFilterConfig(gate_deg=50.0), trajectories)
     assert gated < 0.5 * no_gate
+    raw = score_filter(None, trajectories)     # the unfiltered estimates: the flips count in full
+    assert gated < 0.5 * raw
+    flip_share = np.mean([not e.valid or np.degrees(angular_error(e.quaternion, p[3:])) > 90
+                          for p_t, ests in trajectories for p, e in zip(p_t, ests)])
+    assert raw > 180.0 * flip_share * 0.9      # each flip costs about 180 deg on its own
     listed = tune_filter(trajectories, [PoseFilterConfig(gate_deg=179.9), PoseFilterConfig()])
     assert listed == PoseFilterConfig()
     with pytest.raises(ValueError, match="unknown PoseFilterConfig fields"):

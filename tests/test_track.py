@@ -157,3 +157,32 @@ def test_sweeps_on_a_subset_of_trajectories(tmp_path):
         path.write_text(text.replace("sweep_trajectories_per_object = 1", f"sweep_trajectories_per_object = {bad}"))
         with pytest.raises(ValueError, match="sweep_trajectories_per_object must be in"):
             load_suite(str(path))
+
+
+def test_a_method_can_bring_its_own_filter_config(tmp_path):
+    """A method's ``filter_config`` drives its filtered run alone: two identical oracles, one with a
+    filter that never gates (so it follows every flip), give the same raw errors and different
+    filtered ones; results and report name each method's filter; a bad value is refused."""
+    from vihope_env.bench.track import run_track
+
+    own = tmp_path / "no_gate.json"
+    own.write_text(json.dumps({"gate_deg": 180.0, "_note": "follows every flip"}))
+    oracle = '[[methods]]\nname = "{n}"\nkind = "oracle"\nrotation_noise_deg = 1.0\nflip_rate = 0.2\n'
+    text = TINY[:TINY.index("[[methods]]")] + oracle.format(n="shared") + oracle.format(n="own") \
+        + f'filter_config = "{own}"\n'
+    path = tmp_path / "own.toml"
+    path.write_text(text)
+    res = run_track(str(path), tmp_path / "report", progress=False)
+    shared, mine = res["methods"]["shared"], res["methods"]["own"]
+    assert shared["raw"]["angular_sym"] == mine["raw"]["angular_sym"]
+    assert mine["filter_config"]["source"] == str(own) and mine["filter_config"]["gate_deg"] == 180.0
+    assert shared["filter_config"]["source"] == "defaults" and shared["filter_config"]["gate_deg"] < 180.0
+    assert mine["filtered"]["flip_rate"] > shared["filtered"]["flip_rate"]
+    assert f"own: `{own}`" in (tmp_path / "report" / "report.md").read_text()
+    path.write_text(text.replace(f'filter_config = "{own}"', "filter_config = 3"))
+    with pytest.raises(ValueError, match="filter_config must be a path string"):
+        load_suite(str(path))
+    own.write_text(json.dumps({"gate": 10.0}))
+    path.write_text(text)
+    with pytest.raises(ValueError, match="not a PoseFilterConfig JSON"):
+        run_track(str(path), tmp_path / "report2", progress=False)

@@ -326,21 +326,22 @@ def _unpack(traj: Sequence, index: int) -> tuple[np.ndarray, Sequence[PoseEstima
     return poses, estimates, symmetry
 
 
-def score_filter(config: PoseFilterConfig, trajectories: Sequence[Trajectory],
+def score_filter(config: PoseFilterConfig | None, trajectories: Sequence[Trajectory],
                  cm_per_deg: float = 1.0, invalid_penalty_deg: float = 180.0) -> float:
     """Tuning objective (lower is better) of ``config`` on validation trajectories.
 
     Per frame: rotation error in degrees (symmetry-folded unless the object is ``near_symmetric``)
     plus ``1 / cm_per_deg`` times the position error in cm; an invalid output costs
-    ``invalid_penalty_deg``. Returns the mean over all frames of all trajectories.
+    ``invalid_penalty_deg``. Returns the mean over all frames of all trajectories. ``config=None``
+    scores the unfiltered estimates (what a filter has to beat).
     """
     total, count = 0.0, 0
     for i, traj in enumerate(trajectories):
         poses, estimates, symmetry = _unpack(traj, i)
-        flt = PoseFilter(symmetry=symmetry, config=config)
+        flt = None if config is None else PoseFilter(symmetry=symmetry, config=config)
         fold_sym = symmetry if (symmetry is not None and not symmetry.near_symmetric) else None
         for pose, est in zip(poses, estimates):
-            out = flt.update(est)
+            out = est if flt is None else flt.update(est)
             count += 1
             if not out.valid:
                 total += invalid_penalty_deg

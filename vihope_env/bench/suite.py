@@ -26,12 +26,17 @@ METHOD_KINDS = ("checkpoint", "icp", "oracle")
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """One method of a suite: ``kind`` is checkpoint | icp | oracle; ``params`` the rest of its table."""
+    """One method of a suite: ``kind`` is checkpoint | icp | oracle; ``params`` the rest of its table.
+
+    ``filter_config``: a JSON of PoseFilterConfig fields tuned for this method (a path under
+    ``assets/`` or an absolute one); None = the run's shared filter config.
+    """
 
     name: str
     kind: str
     params: dict[str, Any] = field(default_factory=dict)
     optional: bool = False
+    filter_config: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in METHOD_KINDS:
@@ -128,7 +133,10 @@ def load_suite(name_or_path: str) -> TrackingSuite:
             name, kind = m.pop("name"), m.pop("kind")
         except KeyError as e:
             raise ValueError(f"{path}: every [[methods]] table needs 'name' and 'kind' ({e} missing)") from e
-        methods.append(MethodSpec(name, kind, m, bool(m.pop("optional", False))))
+        optional, filter_config = bool(m.pop("optional", False)), m.pop("filter_config", None)
+        if filter_config is not None and not isinstance(filter_config, str):
+            raise ValueError(f"{path}: method {name!r}: filter_config must be a path string, got {filter_config!r}")
+        methods.append(MethodSpec(name, kind, m, optional, filter_config))
     return TrackingSuite(
         name=raw.get("name", path.stem), description=raw.get("description", ""),
         env_id=raw.get("env_id", "ViHOPE-InHand-v0"), objects=tuple(objects),

@@ -52,16 +52,32 @@ def _summary(e: FrameErrors) -> dict[str, Any]:
 
 
 def _filter_config(path: str | None, dt: float) -> PoseFilterConfig:
+    """PoseFilterConfig from a JSON of its fields (keys starting with ``_`` are notes); None = defaults."""
     if path is None:
         return PoseFilterConfig(dt=dt)
     d = {k: v for k, v in json.loads(Path(path).read_text()).items() if not k.startswith("_")}
     d["dt"] = dt
-    return PoseFilterConfig(**d)
+    try:
+        return PoseFilterConfig(**d)
+    except TypeError as e:   # an unknown field
+        raise ValueError(f"{path}: not a PoseFilterConfig JSON ({e})") from e
+
+
+def _method_filter_path(spec) -> str:
+    """The file of a method's own ``filter_config`` (relative paths are under ``assets/``)."""
+    from vihope.resources import resource_path
+
+    p = Path(spec.filter_config)
+    return str(p if p.is_absolute() else resource_path("assets", spec.filter_config))
 
 
 def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | None = None,
               progress: bool = True) -> dict[str, Any]:
-    """Run the suite and write the report folder; returns the results dict (also in results.json)."""
+    """Run the suite and write the report folder; returns the results dict (also in results.json).
+
+    ``filter_config_path``: the JSON of PoseFilterConfig fields every method's filtered run uses,
+    unless the method names its own ``filter_config`` in the suite (None = PoseFilterConfig defaults).
+    """
     from tqdm import tqdm
 
     from vihope_env.sim import SimConfig
@@ -73,7 +89,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     dt = SimConfig().timestep * SimConfig().n_substeps
     fcfg = _filter_config(filter_config_path, dt)
     model_pts = _model_points(suite.objects)
-    methods, skipped = {}, {}
+    methods, skipped, method_fcfg, fcfg_source = {}, {}, {}, {}
     for spec in suite.methods:
         try:
             methods[spec.name] = make_method(spec, suite.objects)
@@ -81,6 +97,10 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
             if not spec.optional:
                 raise
             skipped[spec.name] = str(e)
+            continue
+        own = spec.filter_config is not None
+        method_fcfg[spec.name] = _filter_config(_method_filter_path(spec), dt) if own else fcfg
+        fcfg_source[spec.name] = spec.filter_config if own else (filter_config_path or "defaults")
     n_traj = len(suite.objects) * suite.trajectories_per_object
     main_res = suite.tactile_resolutions[0]
     bar = tqdm(total=n_traj, desc="recording", disable=not progress)
@@ -97,7 +117,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     for name, est in methods.items():
         raw_all, flt_all = [], []
         for t in trajs:
-            raw, flt = run_on_trajectory(est, t, fcfg)
+            raw, flt = run_on_trajectory(est, t, method_fcfg[name])
             raw_all.append(frame_errors(raw, t.poses, model_pts[t.object_name], t.symmetry))
             flt_all.append(frame_errors(flt, t.poses, model_pts[t.object_name], t.symmetry))
             bar.update(1)
@@ -129,6 +149,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
         raw_flip = entry["raw"]["symmetric_objects"]["flip_rate"]
         flt_flip = entry["filtered"]["symmetric_objects"]["flip_rate"]
         entry["flip_reduction_symmetric"] = (1.0 - flt_flip / raw_flip) if raw_flip and raw_flip > 0 else None
+        entry["filter_config"] = {"source": fcfg_source[name], **method_fcfg[name].__dict__}
         results["methods"][name] = entry
     in_sweep = _sweep_indices(trajs, suite.sweep_trajectories)
     results["sweep_trajectories"] = len(in_sweep)
@@ -138,7 +159,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     results["tactile_budget_sweep"] = _budget_sweep(suite, methods, sweep_trajs, model_pts, bar)
     results["tactile_resolution_sweep"] = _resolution_sweep(suite, methods, sweep_raw, model_pts, bar)
     bar.close()
-    results["loop_rate"] = _loop_rate(suite, methods, fcfg)
+    results["loop_rate"] = _loop_rate(suite, methods, method_fcfg)
     results["seconds"] = round(time.perf_counter() - t_start, 1)
     _plots(out, occ_series, tac_series, results, per_method_errors, trajs, suite)
     write_json(out / "results.json", results)
@@ -203,7 +224,7 @@ def _resolution_sweep(suite, methods, sweep_raw, model_pts, bar) -> dict[str, An
     return out
 
 
-def _loop_rate(suite, methods, fcfg) -> dict[str, Any]:
+def _loop_rate(suite, methods, method_fcfg) -> dict[str, Any]:
     """Hz of the whole loop: env step with rendering + estimate + filter, through the wrapper."""
     import gymnasium as gym
 
@@ -215,7 +236,7 @@ def _loop_rate(suite, methods, fcfg) -> dict[str, Any]:
             continue
         env = ViHOPEObservation(gym.make(suite.env_id, object_name=suite.objects[0], image_size=suite.image_size,
                                          tactile_resolution=suite.tactile_resolutions[0], **suite.env_options),
-                                estimator=est, filter=fcfg)
+                                estimator=est, filter=method_fcfg[name])
         env.reset(seed=0)
         zero = np.zeros(env.action_space.shape, np.float32)
         times = []
@@ -274,6 +295,10 @@ def render_report(results: dict[str, Any], suite) -> str:
               "declared symmetry (cans, boxes; not the near-symmetric mustard bottle, wrench, scissors, whose "
               f"appearance tells the poses apart). Flip: angular sym. error over {FLIP_DEG:.0f} deg.", "",
               markdown_table(header, rows), ""]
+    sources = {name: entry["filter_config"]["source"] for name, entry in results["methods"].items()}
+    if len(set(sources.values())) > 1:
+        lines += ["Filter parameters per method: " + "; ".join(f"{n}: `{src}`" for n, src in sources.items()) + ".",
+                  ""]
     rows = []
     for name, entry in results["methods"].items():
         r, f = entry["raw"], entry["filtered"]

@@ -1,7 +1,9 @@
 """``vihope-bench tune-filter``: choose PoseFilter noise/gating parameters on VALIDATION trajectories.
 
 Never on test: the suite's seeds are replaced by the validation split's. The result is a JSON of
-PoseFilterConfig fields that ``vihope-bench track`` loads from ``assets/filter/pose_filter_tuned.json``.
+PoseFilterConfig fields. ``vihope-bench track`` loads ``assets/filter/pose_filter_tuned.json`` for
+every method, except where a suite's method names its own ``filter_config`` (a file this command
+wrote with ``--method`` that method and ``--out`` that path).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     base = PoseFilterConfig(dt=SimConfig().timestep * SimConfig().n_substeps)
     best = tune_filter(data, grid or DEFAULT_GRID, base=base)
     info = {"suite": suite.name, "method": specs[0].name, "split": "val", "trajectories": len(trajs),
+            "grid": grid or DEFAULT_GRID, "score_raw": score_filter(None, data),
             "score_default": score_filter(base, data), "score_tuned": score_filter(best, data)}
     fields = {k: v for k, v in dataclasses.asdict(best).items() if k != "dt"}
     return fields, info
@@ -59,9 +62,20 @@ def add_tune_command(sub) -> None:
     p.add_argument("--suite", default="quick")
     p.add_argument("--method", default=None, help="method of the suite to tune on (default: the first non-oracle)")
     p.add_argument("--out", default="assets/filter/pose_filter_tuned.json")
+    p.add_argument("--grid", default=None,
+                   help='JSON object of PoseFilterConfig field -> list of values to search, e.g. '
+                        '\'{"gate_deg": [35, 90], "confirm_frames": [3, 5]}\' (default: DEFAULT_GRID)')
 
     def _run(args: argparse.Namespace) -> int:
-        fields, info = tune_on_validation(args.suite, args.method)
+        grid = None
+        if args.grid is not None:
+            try:
+                grid = json.loads(args.grid)
+            except json.JSONDecodeError as e:
+                raise ValueError(f"--grid must be a JSON object, got {args.grid!r} ({e})") from e
+            if not isinstance(grid, dict) or not all(isinstance(v, list) and v for v in grid.values()):
+                raise ValueError(f"--grid must map PoseFilterConfig fields to non-empty lists, got {args.grid!r}")
+        fields, info = tune_on_validation(args.suite, args.method, grid)
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({**fields, "_tuned_on": info}, indent=1) + "\n")
@@ -69,3 +83,4 @@ def add_tune_command(sub) -> None:
         return 0
 
     p.set_defaults(func=_run)
+
