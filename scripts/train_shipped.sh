@@ -6,7 +6,8 @@
 #    120 x 6,144 samples) + end-to-end stage + refit stage (fresh pose heads on the end-to-end
 #    features, 120 x 6,144 cached samples), cosine learning rates, warm-started from
 #    stage_gan.pt (release 5), then release 7's image stage + cGAN + pose + end-to-end + refit
-#    stages on top of it (the shipped ViHOPE), and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
+#    stages on top of it (release 7), then release 9's long end-to-end + refit stages (the shipped
+#    ViHOPE), and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
 #    the cGAN; the others: the autoencoder), so only the switched part differs; 3. the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,10 +23,15 @@ vihope-train "${common[@]}" --out $R/vihope_r5 --ae-epochs 0 --gan-epochs 0 \
              --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder
 # release 7: the image stage (the image encoder learns rotation from the crop through an auxiliary
 # head), then the cGAN, pose, end-to-end and refit stages again, warm-started from release 5's model
-vihope-train --data "$DATA" --preset default --threads 2 --no-progress --out $R/vihope_default --image-pose-head \
+vihope-train --data "$DATA" --preset default --threads 2 --no-progress --out $R/vihope_r7 --image-pose-head \
              --ae-epochs 0 --image-epochs 40 --gan-epochs 6 --pose-epochs 120 --e2e-epochs 10 --refit-epochs 120 \
              --lr-schedule cosine --init-from $R/vihope_r5/model.pt \
-             --init-modules encoder,decoder,generator,discriminator,image_encoder \
+             --init-modules encoder,decoder,generator,discriminator,image_encoder
+# release 9 (the shipped ViHOPE): a long end-to-end stage (60 epochs at lr 2e-4, cosine; release 7 had
+# 10 at 5e-5) from the whole release-7 model, then the refit stage again
+vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_default --image-pose-head \
+             --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 60 --refit-epochs 120 \
+             --lr-e2e 2e-4 --lr-schedule cosine --init-from $R/vihope_r7/model.pt \
              --export assets/checkpoints/vihope_default.pt
 for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do
   vihope-train "${common[@]}" --out $R/$ablation --ablation $ablation --ae-epochs 0 \
@@ -42,3 +48,5 @@ vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --thre
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
 vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
+vihope-bench tune-filter --suite standard --method ViHOPE --out assets/filter/pose_filter_vihope.json \
+             --grid '{"rotation_measurement_noise": [0.08, 0.16, 0.32], "position_measurement_noise": [0.003, 0.006], "gate_deg": [35, 70, 120, 179.9], "confirm_frames": [3, 5, 8], "confirm_agree_deg": [25, 50]}'

@@ -178,7 +178,7 @@ def test_a_method_can_bring_its_own_filter_config(tmp_path):
     assert mine["filter_config"]["source"] == str(own) and mine["filter_config"]["gate_deg"] == 180.0
     assert shared["filter_config"]["source"] == "defaults" and shared["filter_config"]["gate_deg"] < 180.0
     assert mine["filtered"]["flip_rate"] > shared["filtered"]["flip_rate"]
-    assert f"own: `{own}`" in (tmp_path / "report" / "report.md").read_text()
+    assert f"shared: `PoseFilterConfig defaults`; own: `{own}`" in (tmp_path / "report" / "report.md").read_text()
     path.write_text(text.replace(f'filter_config = "{own}"', "filter_config = 3"))
     with pytest.raises(ValueError, match="filter_config must be a path string"):
         load_suite(str(path))

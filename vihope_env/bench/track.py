@@ -297,8 +297,8 @@ def render_report(results: dict[str, Any], suite) -> str:
               markdown_table(header, rows), ""]
     sources = {name: entry["filter_config"]["source"] for name, entry in results["methods"].items()}
     if len(set(sources.values())) > 1:
-        lines += ["Filter parameters per method: " + "; ".join(f"{n}: `{src}`" for n, src in sources.items()) + ".",
-                  ""]
+        lines += ["Filter parameters per method: " + "; ".join(f"{n}: `{_filter_label(src)}`"
+                                                                for n, src in sources.items()) + ".", ""]
     rows = []
     for name, entry in results["methods"].items():
         r, f = entry["raw"], entry["filtered"]
@@ -339,6 +339,18 @@ def render_report(results: dict[str, Any], suite) -> str:
     lines += ["Plots: `error_vs_occlusion.png`, `error_vs_tactile_contacts.png`, `error_vs_tactile_budget.png`, "
               "`error_over_time_*.png`. Every number: `results.json`.", ""]
     return "\n".join(lines)
+
+
+def _filter_label(source: str) -> str:
+    """A filter config's source as the report shows it: ``assets/...`` for shipped files."""
+    if source == "defaults":
+        return "PoseFilterConfig defaults"
+    parts = Path(source).parts
+    if not Path(source).is_absolute():
+        return f"assets/{source}"
+    if "assets" in parts:
+        return "/".join(parts[len(parts) - 1 - parts[::-1].index("assets"):])
+    return source
 
 
 def _mc(d: dict[str, float]) -> str:
