@@ -64,6 +64,10 @@ def test_bench_cli_names_a_missing_suite_without_a_traceback(capsys):
     assert main(["track", "--suite", "nosuchsuite", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("vihope-bench: error: tasks/tracking/nosuchsuite.toml not found; tried:")
+    for grid, message in (("{not json", "--grid must be a JSON object"),
+                          ('{"gate_deg": []}', "--grid must map PoseFilterConfig fields to non-empty lists")):
+        assert main(["tune-filter", "--suite", "quick", "--grid", grid, "--out", "/nonexistent/x.json"]) == 2
+        assert message in capsys.readouterr().err
 
 
 def test_suite_errors(tmp_path):
