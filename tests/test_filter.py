@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from vihope.filter import PoseFilter, PoseFilterConfig, fold_to_reference, score_filter, tune_filter
+from vihope.filter import (PoseFilter, PoseFilterConfig, fold_to_reference, load_filter_config, score_filter,
+                           tune_filter)
 from vihope.frame import PoseEstimate
 from vihope.geometry import (
     angular_error,
@@ -277,3 +278,19 @@ def test_bad_inputs_raise():
         flt.update((np.zeros(3), np.array([1.0, 0, 0, 0])))
     with pytest.raises(ValueError, match="NaN"):
         flt.update(PoseEstimate(np.array([np.nan, 0, 0]), np.array([1.0, 0, 0, 0])))
+
+
+def test_load_filter_config_reads_tuned_files_and_names_bad_ones(tmp_path):
+    good = tmp_path / "f.json"
+    good.write_text('{"gate_deg": 70, "confirm_frames": 3, "dt": 0.01, "_tuned_on": {"split": "val"}}')
+    cfg = load_filter_config(good)
+    assert cfg == PoseFilterConfig(gate_deg=70.0, confirm_frames=3, dt=0.01)
+    assert load_filter_config(good, dt=0.048).dt == 0.048
+    for text, message in (("{oops", "not a JSON file"), ("[1, 2]", "expected a JSON object"),
+                          ('{"gate": 3}', r"unknown fields \['gate'\]"),
+                          ('{"gate_deg": 500}', "gate_deg")):
+        good.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            load_filter_config(good)
+    with pytest.raises(FileNotFoundError):
+        load_filter_config(tmp_path / "missing.json")

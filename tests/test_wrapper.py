@@ -65,6 +65,22 @@ def test_rejects_env_without_camera_and_bad_estimator():
         ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), estimator=_oracle(), outputs=("pose", "mesh"))
 
 
+def test_shipped_vihope_gets_its_tuned_filter_and_other_estimators_the_defaults():
+    from vihope.filter import PoseFilterConfig, load_filter_config
+    from vihope.resources import resource_path
+    from vihope_env.wrappers import SHIPPED_VIHOPE_FILTER
+
+    shipped = ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST))
+    dt = shipped._filter_config.dt
+    tuned = load_filter_config(resource_path("assets", SHIPPED_VIHOPE_FILTER), dt=dt)
+    assert shipped._filter_config == tuned != PoseFilterConfig(dt=dt)
+    other = ViHOPEObservation(gym.make("ViHOPE-InHand-v0", **FAST), estimator=_oracle())
+    assert other._filter_config == PoseFilterConfig(dt=dt)
+    shipped.reset(seed=0)
+    _, _, _, _, info = shipped.step(np.zeros(shipped.action_space.shape, np.float32))
+    assert info["filter_status"] != "off"
+
+
 def test_default_estimator_decodes_voxels_only_when_asked():
     """The shipped ViHOPE skips its shape decoder unless completed_voxels is an output; the pose is
     the same either way; a non-decoding estimator cannot serve completed_voxels (no silent zeros)."""

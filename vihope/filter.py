@@ -26,8 +26,11 @@ next valid measurement re-initialises the filter.
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import os
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -46,7 +49,7 @@ from vihope.geometry import (
 )
 from vihope.symmetry import Symmetry, fold_to_reference
 
-__all__ = ["PoseFilterConfig", "PoseFilter", "fold_to_reference", "score_filter", "tune_filter"]
+__all__ = ["PoseFilterConfig", "PoseFilter", "fold_to_reference", "score_filter", "tune_filter", "load_filter_config"]
 
 
 def _check_range(name: str, value: float, lo: float, hi: float, lo_open: bool = True) -> None:
@@ -104,6 +107,27 @@ class PoseFilterConfig:
         _check_int("confirm_frames", self.confirm_frames, 1, 10_000)
         _check_range("confirm_agree_deg", self.confirm_agree_deg, 0.0, 180.0)
         _check_int("max_coast_frames", self.max_coast_frames, 0, 1_000_000)
+
+
+def load_filter_config(path: str | os.PathLike, dt: float | None = None) -> PoseFilterConfig:
+    """A PoseFilterConfig from a JSON of its fields, as ``vihope-bench tune-filter`` writes them.
+
+    Keys starting with ``_`` are notes and ignored; ``dt`` (s), when given, replaces the file's.
+    Raises FileNotFoundError, or ValueError for a file that is not such a JSON.
+    """
+    try:
+        raw = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not a JSON file ({e})") from e
+    if not isinstance(raw, dict):
+        raise ValueError(f"{path}: expected a JSON object of PoseFilterConfig fields, got {type(raw).__name__}")
+    d = {k: v for k, v in raw.items() if not k.startswith("_")}
+    if dt is not None:
+        d["dt"] = dt
+    unknown = sorted(set(d) - {f.name for f in fields(PoseFilterConfig)})
+    if unknown:
+        raise ValueError(f"{path}: not a PoseFilterConfig JSON: unknown fields {unknown}")
+    return PoseFilterConfig(**d)
 
 
 def _constant_velocity_kf(dt: float, accel_std: float, meas_std: float) -> KalmanFilter:

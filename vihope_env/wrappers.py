@@ -17,8 +17,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from vihope.filter import PoseFilter, PoseFilterConfig
+from vihope.filter import PoseFilter, PoseFilterConfig, load_filter_config
 from vihope.frame import PoseEstimate
+from vihope.resources import resource_path
 from vihope.symmetry import Symmetry
 from vihope_env.frames import frame_from_obs
 
@@ -27,6 +28,8 @@ __all__ = ["ViHOPEObservation", "OUTPUTS"]
 #: What the wrapper can add besides ``pose_estimate`` / ``pose_valid``.
 OUTPUTS = ("pose", "shape_latent", "completed_voxels")
 _REQUIRED_KEYS = ("rgb", "depth", "mask")
+#: The shipped ViHOPE's filter parameters, under ``assets/`` (``vihope-bench tune-filter --method ViHOPE``).
+SHIPPED_VIHOPE_FILTER = "filter/pose_filter_vihope.json"
 
 
 class ViHOPEObservation(gym.ObservationWrapper):
@@ -38,8 +41,10 @@ class ViHOPEObservation(gym.ObservationWrapper):
         estimator: anything with ``estimate(frame) -> PoseEstimate``; None loads the shipped ViHOPE
             checkpoint (decoding voxels only when ``outputs`` asks for ``completed_voxels``).
             Estimators with ``uses_ground_truth`` (the oracle) get the true pose first.
-        filter: True = a :class:`vihope.filter.PoseFilter` (symmetry from the episode's object),
-            a PoseFilterConfig to choose its parameters, or False for raw estimates.
+        filter: True = a :class:`vihope.filter.PoseFilter` (symmetry from the episode's object)
+            with, for the shipped ViHOPE (``estimator=None``), the parameters tuned for it on
+            validation (``assets/filter/pose_filter_vihope.json``) and otherwise PoseFilterConfig's
+            defaults; a PoseFilterConfig to choose its parameters; or False for raw estimates.
         outputs: subset of :data:`OUTPUTS`; "pose" is always on.
 
     Added observation keys: ``pose_estimate`` (7,) float32 (position m + wxyz, camera frame),
@@ -60,6 +65,7 @@ class ViHOPEObservation(gym.ObservationWrapper):
         unknown = [o for o in outputs if o not in OUTPUTS]
         if unknown:
             raise ValueError(f"outputs: unknown {unknown}; choose from {OUTPUTS}")
+        shipped = estimator is None
         if estimator is None:   # the shape decoder (~1.3 ms a frame) runs only when its voxels are wanted
             from vihope.estimator import ViHOPE
             estimator = ViHOPE.from_checkpoint(decode_voxels="completed_voxels" in outputs)
@@ -70,8 +76,11 @@ class ViHOPEObservation(gym.ObservationWrapper):
                              "decode_voxels=False; load it with decode_voxels=True or drop that output")
         self.estimator = estimator
         self.outputs = tuple(outputs)
-        if filter is True:
-            self._filter_config: PoseFilterConfig | None = PoseFilterConfig(dt=self._control_dt(env))
+        if filter is True and shipped:
+            self._filter_config: PoseFilterConfig | None = load_filter_config(
+                resource_path("assets", SHIPPED_VIHOPE_FILTER), dt=self._control_dt(env))
+        elif filter is True:
+            self._filter_config = PoseFilterConfig(dt=self._control_dt(env))
         elif filter is False or filter is None:
             self._filter_config = None
         elif isinstance(filter, PoseFilterConfig):

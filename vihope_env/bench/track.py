@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import platform
 import sys
 import time
@@ -18,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from vihope.filter import PoseFilterConfig
+from vihope.filter import PoseFilterConfig, load_filter_config
 from vihope.metrics import mean_ci95
 from vihope.report import binned_stats, markdown_table, plot_binned, plot_series, write_json
 from vihope_env.bench.rollout import record_trajectories
@@ -52,15 +51,8 @@ def _summary(e: FrameErrors) -> dict[str, Any]:
 
 
 def _filter_config(path: str | None, dt: float) -> PoseFilterConfig:
-    """PoseFilterConfig from a JSON of its fields (keys starting with ``_`` are notes); None = defaults."""
-    if path is None:
-        return PoseFilterConfig(dt=dt)
-    d = {k: v for k, v in json.loads(Path(path).read_text()).items() if not k.startswith("_")}
-    d["dt"] = dt
-    try:
-        return PoseFilterConfig(**d)
-    except TypeError as e:   # an unknown field
-        raise ValueError(f"{path}: not a PoseFilterConfig JSON ({e})") from e
+    """PoseFilterConfig from a JSON of its fields (:func:`vihope.filter.load_filter_config`); None = defaults."""
+    return PoseFilterConfig(dt=dt) if path is None else load_filter_config(path, dt)
 
 
 def _method_filter_path(spec) -> str:
