@@ -42,7 +42,7 @@ vihope-train "${common[@]}" --out $R/no_vis_mlp --ablation no_vis_mlp --ae-epoch
              --export assets/checkpoints/no_vis_mlp.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
-vihope-train --data "$DATA" --preset default --pose-epochs 34 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
+vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
              --out $R/densefusion --model densefusion --export assets/checkpoints/densefusion.pt
 vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --threads 1 --no-progress \
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
