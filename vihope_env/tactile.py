@@ -235,12 +235,15 @@ class TactileSensor:
             pts[contact] = (sel @ cam[:3, :3].T + cam[:3, 3]).astype(np.float32)
         return dataclasses.replace(reading, points_camera=pts)
 
+    def _holds_field(self, samples: "ObjectSamples") -> bool:
+        """Whether the kept lookup grid is that of ``samples``."""
+        return self._last_field is not None and self._last_field[0] is samples
+
     def _field(self, samples: "ObjectSamples") -> NearestSampleField:
         """The lookup grid of ``samples`` (the last one is kept: the env reads one object at a time)."""
-        last = self._last_field
-        if last is None or last[0] is not samples:
-            last = self._last_field = (samples, field_for(samples, margin=self.config.sensing_distance))
-        return last[1]
+        if not self._holds_field(samples):
+            self._last_field = (samples, field_for(samples, margin=self.config.sensing_distance))
+        return self._last_field[1]
 
     def _measure_numpy(self, pads: np.ndarray, obj: np.ndarray, samples: "ObjectSamples",
                        object_radius: float) -> TactileReading:
@@ -299,9 +302,10 @@ class TactileSensor:
                           samples: "ObjectSamples", object_radius: float, cam: np.ndarray | None) -> TactileReading:
         """The numba path of :meth:`measure_sites` (:mod:`vihope_env.tactile_kernel`)."""
         cfg, n = self.config, self.n_taxels
-        if cached_field(samples, cfg.sensing_distance) is None and not self._any_pad_reaches(
-                site_xpos[rows], pose, object_radius):
-            return self._zero_reading(cam is not None)   # no grid is built for an object no pad reaches
+        # no grid is built for an object no pad reaches (the cache is asked only when the object changed)
+        if not self._holds_field(samples) and cached_field(samples, cfg.sensing_distance) is None \
+                and not self._any_pad_reaches(site_xpos[rows], pose, object_radius):
+            return self._zero_reading(cam is not None)
         field = self._field(samples)
         status, q, flat, vals, active, rot, pos = tactile_kernel.taxel_cells(
             self.taxels_local, site_xpos, site_xmat, rows, self.pad_radius, pose, object_radius,

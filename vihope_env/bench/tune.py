@@ -83,4 +83,3 @@ def add_tune_command(sub) -> None:
         return 0
 
     p.set_defaults(func=_run)
-
