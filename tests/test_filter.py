@@ -18,7 +18,7 @@ from vihope.geometry import (
     random_quaternion,
 )
 from vihope.metrics import angular_error_deg, flip_rate, position_error
-from vihope.symmetry import Symmetry
+from vihope.symmetry import Symmetry, flip_hypotheses
 
 Z_FLIP_SYM = Symmetry(discrete=((0.0, 0.0, 0.0, 1.0),))  # 180 deg about the object's z axis
 
@@ -136,6 +136,93 @@ def test_persistent_step_change_is_followed_after_confirmation():
     assert statuses[63].startswith("re-initialised rotation")
     assert np.all(errs[63:] < 10.0)              # followed from the 4th agreeing frame on
     assert errs[70:].mean() < 4.0
+
+
+NEAR_Z_FLIP = Symmetry(discrete=((0.0, 0.0, 0.0, 1.0),), near_symmetric=True)   # scissors-like
+
+
+def plain_errors(quat: np.ndarray, outs) -> np.ndarray:
+    """Plain angular error (deg) of filter outputs: a near-symmetric object's flip counts."""
+    return angular_error_deg(quat, np.array([o.quaternion for o in outs]))
+
+
+@pytest.mark.parametrize("symmetry, flip_axis", [
+    (NEAR_Z_FLIP, (0.0, 0.0, 1.0)),               # scissors-like: the declared near-symmetry
+    (None, (0.0, 0.0, 1.0)),                      # asymmetric object: a half-turn about an axis
+    (Z_FLIP_SYM, (1.0, 0.0, 0.0)),                # z-symmetric object (folded) flipped about x
+])
+def test_face_consensus_removes_flip_runs_that_gating_accepts(symmetry, flip_axis):
+    rng = np.random.default_rng(21)
+    pos, quat = smooth_trajectory(rng, n=300)
+    flips = rng.random(len(quat)) < 0.15          # isolated flips ...
+    for start in (40, 120, 210):                  # ... and runs longer than the confirmation window
+        flips[start:start + 7] = True
+    flips[0] = False
+    ests = noisy_estimates(rng, pos, quat, flips, flip_axis=flip_axis)
+    gated = sym_error_deg(quat, np.array([o.quaternion for o in run(
+        PoseFilter(symmetry, PoseFilterConfig(confirm_frames=3)), ests)]), symmetry)
+    consensus = sym_error_deg(quat, np.array([o.quaternion for o in run(
+        PoseFilter(symmetry, PoseFilterConfig(confirm_frames=3, face_window=30)), ests)]), symmetry)
+    assert flip_rate(sym_error_deg(quat, np.array([e.quaternion for e in ests]), symmetry)) > 0.2
+    assert flip_rate(gated) > 0.02                # gating took the long runs for real turns
+    assert flip_rate(consensus) == 0.0
+    assert consensus.mean() < 4.0
+
+
+def test_face_consensus_still_follows_a_step_that_is_no_half_turn():
+    rng = np.random.default_rng(5)
+    pos, quat = smooth_trajectory(rng, n=120)
+    step = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), np.radians(120.0))
+    quat = quat.copy()
+    quat[60:] = quat_canonical(quat_multiply(quat[60:], step[None]))
+    ests = noisy_estimates(rng, pos, quat, noise_deg=2.0)
+    outs = run(PoseFilter(NEAR_Z_FLIP, PoseFilterConfig(confirm_frames=4, face_window=30)), ests)
+    errs = plain_errors(quat, outs)
+    assert np.all(errs[60:63] > 90.0) and np.all(errs[63:] < 10.0)   # gated, then confirmed
+
+
+@pytest.mark.parametrize("wrong_until", [1, 3])
+def test_face_consensus_leaves_a_wrong_starting_face(wrong_until):
+    rng = np.random.default_rng(4)
+    pos, quat = smooth_trajectory(rng, n=80)
+    flips = np.zeros(len(quat), bool)
+    flips[:wrong_until] = True                    # the track starts on the wrong face
+    ests = noisy_estimates(rng, pos, quat, flips, flip_axis=(0.0, 0.0, 1.0))
+    flt = PoseFilter(NEAR_Z_FLIP, PoseFilterConfig(confirm_frames=3, face_window=20))
+    errs, statuses = [], []
+    for e, q in zip(ests, quat):
+        errs.append(float(angular_error_deg(q[None], flt.update(e).quaternion[None])[0]))
+        statuses.append(flt.status)
+    errs = np.array(errs)
+    # the switch comes with the correct measurement that outnumbers the wrong ones (2 at least)
+    switch = wrong_until - 1 + max(2, wrong_until + 1)
+    assert np.all(errs[:switch] > 150.0)
+    assert "face switched" in statuses[switch]
+    assert np.all(errs[switch:] < 10.0)           # angular velocity and covariance came along
+    assert errs[switch + 5:].mean() < 4.0
+
+
+def test_face_consensus_follows_a_persistent_face_change_after_the_majority():
+    rng = np.random.default_rng(6)
+    pos, quat = smooth_trajectory(rng, n=150)
+    flips = np.zeros(len(quat), bool)
+    flips[60:] = True                             # from frame 60 on the other face, for good
+    ests = noisy_estimates(rng, pos, quat, flips, flip_axis=(0.0, 0.0, 1.0))
+    outs = run(PoseFilter(NEAR_Z_FLIP, PoseFilterConfig(face_window=20)), ests)
+    shown = angular_error_deg(quat, np.array([o.quaternion for o in outs]))
+    assert np.all(shown[:60] < 10.0)
+    assert np.all(shown[60:70] < 10.0)            # a minority of the window: the old face is kept
+    assert np.all(shown[71:] > 170.0)             # 11 of the last 20: the new face is output
+
+
+def test_face_consensus_outputs_ignore_quaternion_signs():
+    rng = np.random.default_rng(8)
+    pos, quat = smooth_trajectory(rng, n=80)
+    ests = noisy_estimates(rng, pos, quat, rng.random(80) < 0.3, flip_axis=(0.0, 0.0, 1.0))
+    negated = [PoseEstimate(e.position, -np.asarray(e.quaternion)) for e in ests]
+    cfg = PoseFilterConfig(face_window=10)
+    for oa, ob in zip(run(PoseFilter(NEAR_Z_FLIP, cfg), ests), run(PoseFilter(NEAR_Z_FLIP, cfg), negated)):
+        np.testing.assert_array_equal(oa.quaternion, ob.quaternion)
 
 
 def test_invalid_estimates_coast_with_growing_covariance_then_track_is_lost():
@@ -264,6 +351,8 @@ def test_tune_filter_prefers_gating_on_flipped_validation_data():
     ({"confirm_frames": 2.5}, "confirm_frames"),
     ({"rotation_measurement_noise": float("nan")}, "rotation_measurement_noise"),
     ({"max_coast_frames": -1}, "max_coast_frames"),
+    ({"face_window": -1}, "face_window"),
+    ({"face_window": True}, "face_window"),
 ])
 def test_config_validation(kwargs, field):
     with pytest.raises(ValueError, match=rf"PoseFilterConfig\.{field} must be"):
@@ -294,3 +383,19 @@ def test_load_filter_config_reads_tuned_files_and_names_bad_ones(tmp_path):
             load_filter_config(good)
     with pytest.raises(FileNotFoundError):
         load_filter_config(tmp_path / "missing.json")
+
+
+@pytest.mark.parametrize("symmetry, size", [
+    (None, 4),                                                     # identity + half-turns about x, y, z
+    (NEAR_Z_FLIP, 4),                                              # its flip is one of them
+    (Symmetry(discrete=((math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)),), near_symmetric=True), 8),
+    (Symmetry(discrete=((math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)),)), 4),   # folded, not a hypothesis
+])
+def test_flip_hypotheses_form_a_group(symmetry, size):
+    hyps = flip_hypotheses(symmetry)
+    assert hyps.shape == (size, 4)
+    np.testing.assert_allclose(hyps[0], [1.0, 0.0, 0.0, 0.0])
+    for a in hyps:                                                 # closed: every product is a member
+        for b in hyps:
+            prod = quat_multiply(a, b)
+            assert np.max(np.abs(hyps @ prod)) == pytest.approx(1.0, abs=1e-9)

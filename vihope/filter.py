@@ -17,6 +17,21 @@ Each measured quaternion is, before the update:
    is accepted only once ``confirm_frames`` consecutive gated measurements agree with each other
    (within ``confirm_agree_deg``); the rotation is then re-initialised on the newest one.
 
+A ``near_symmetric`` object (its shape is symmetric, its appearance is not) is not folded in step 1:
+its flips are gated as above, and so are an asymmetric object's. Gating takes a run of
+``confirm_frames`` flipped frames for a real turn, and needs as many again to come back.
+
+With ``face_window > 0`` (face consensus) the filter tracks through flips instead. The flip
+hypotheses are the half-turns about the object's axes and a near-symmetric object's declared
+symmetries (:func:`vihope.symmetry.flip_hypotheses`). Each measurement is replaced by its
+hypothesis-equivalent nearest the prediction, so the rotation keeps following the motion, and it
+votes for the face it showed. The track keeps its face while no other face has more votes among the
+last ``face_window`` applied measurements; another face takes over once it has more votes than the
+track's, and at least two (one frame never switches it). A flip shorter than about half the window
+is then never output, whether it comes as isolated frames or as one run; a genuine half-turn (which
+no hand makes in one frame) is followed once it has the majority. Rotations that are no half-turn
+are gated and confirmed as above.
+
 The position is updated from every valid measurement, gated rotation or not. An invalid input is a
 predict-only step (covariances grow). After more than ``max_coast_frames`` consecutive frames
 without an applied rotation measurement the track is declared lost: the output is invalid and the
@@ -25,13 +40,9 @@ next valid measurement re-initialises the filter.
 
 from __future__ import annotations
 
-import itertools
-import json
 import math
-import os
-from dataclasses import dataclass, fields, replace
-from pathlib import Path
-from typing import Mapping, Sequence
+from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
@@ -45,9 +56,10 @@ from vihope.geometry import (
     quat_from_rotvec,
     quat_multiply,
     quat_normalize,
+    quat_to_matrix,
     quat_to_rotvec,
 )
-from vihope.symmetry import Symmetry, fold_to_reference
+from vihope.symmetry import Symmetry, flip_hypotheses, fold_to_reference
 
 __all__ = ["PoseFilterConfig", "PoseFilter", "fold_to_reference", "score_filter", "tune_filter", "load_filter_config"]
 
@@ -81,6 +93,8 @@ class PoseFilterConfig:
         confirm_agree_deg: two consecutive gated measurements agree when within this angle (deg).
         max_coast_frames: consecutive frames without an applied rotation measurement before the
             track is declared lost.
+        face_window: 0 gates flips (half-turns) like any large residual; N > 0 tracks through them
+            and keeps the face most of the last N applied measurements show (face consensus).
     """
 
     dt: float = 0.04
@@ -94,6 +108,7 @@ class PoseFilterConfig:
     confirm_frames: int = 4
     confirm_agree_deg: float = 25.0
     max_coast_frames: int = 25
+    face_window: int = 0
 
     def __post_init__(self) -> None:
         _check_range("dt", self.dt, 0.0, 10.0)
@@ -107,27 +122,7 @@ class PoseFilterConfig:
         _check_int("confirm_frames", self.confirm_frames, 1, 10_000)
         _check_range("confirm_agree_deg", self.confirm_agree_deg, 0.0, 180.0)
         _check_int("max_coast_frames", self.max_coast_frames, 0, 1_000_000)
-
-
-def load_filter_config(path: str | os.PathLike, dt: float | None = None) -> PoseFilterConfig:
-    """A PoseFilterConfig from a JSON of its fields, as ``vihope-bench tune-filter`` writes them.
-
-    Keys starting with ``_`` are notes and ignored; ``dt`` (s), when given, replaces the file's.
-    Raises FileNotFoundError, or ValueError for a file that is not such a JSON.
-    """
-    try:
-        raw = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not a JSON file ({e})") from e
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a JSON object of PoseFilterConfig fields, got {type(raw).__name__}")
-    d = {k: v for k, v in raw.items() if not k.startswith("_")}
-    if dt is not None:
-        d["dt"] = dt
-    unknown = sorted(set(d) - {f.name for f in fields(PoseFilterConfig)})
-    if unknown:
-        raise ValueError(f"{path}: not a PoseFilterConfig JSON: unknown fields {unknown}")
-    return PoseFilterConfig(**d)
+        _check_int("face_window", self.face_window, 0, 100_000)
 
 
 def _constant_velocity_kf(dt: float, accel_std: float, meas_std: float) -> KalmanFilter:
@@ -157,6 +152,14 @@ class PoseFilter:
         self.symmetry = symmetry
         self._fold_symmetry = symmetry if (symmetry is not None and symmetry.is_symmetric
                                            and not symmetry.near_symmetric) else None
+        # face consensus: the flip hypotheses (identity first) and, for a face switch by S_k, the
+        # new label of a vote for S_j (the member nearest S_j S_k^-1)
+        self._faces: np.ndarray | None = None
+        if config.face_window > 0:
+            faces = flip_hypotheses(symmetry)
+            prods = quat_multiply(faces[:, None], quat_conjugate(faces)[None, :])      # (K, K, 4)
+            self._relabel = np.argmax(np.abs(prods @ faces.T), axis=-1)               # (K, K)
+            self._faces = faces
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -166,6 +169,7 @@ class PoseFilter:
         self._rot_kf: KalmanFilter | None = None
         self._q_nom: np.ndarray | None = None
         self._pending: list[np.ndarray] = []
+        self._votes: deque[int] = deque(maxlen=max(self.config.face_window, 1))
         self._coast_count = 0
         self._coasted = False
         self._status = "uninitialised"
@@ -216,6 +220,8 @@ class PoseFilter:
         self._rot_kf = kf
         self._q_nom = quat_canonical(quaternion)
         self._pending = []
+        self._votes.clear()
+        self._votes.append(0)       # the measurement the track starts from shows the track's face
 
     def _fold_error_into_nominal(self) -> None:
         dtheta = self._rot_kf.x[:3, 0].copy()
@@ -224,6 +230,33 @@ class PoseFilter:
 
     def _prepare_measurement(self, q_meas: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         return fold_to_reference(q_meas, q_ref, self._fold_symmetry)
+
+    def _nearest_face(self, q_meas: np.ndarray) -> tuple[int, np.ndarray]:
+        """Face consensus: the k whose ``q_meas * S_k`` is nearest the prediction, and that quaternion."""
+        cands = quat_multiply(q_meas[None], self._faces)
+        dots = cands @ self._q_nom
+        k = int(np.argmax(np.abs(dots)))
+        return k, (cands[k] if dots[k] >= 0.0 else -cands[k])
+
+    def _vote(self, face: int) -> bool:
+        """Record an applied measurement's face; switch the track's face when another one leads.
+
+        Returns True when the face switched: the nominal orientation became ``q_nom * S_k^-1`` (the
+        measurements' face) and the error state and covariance were rotated with it.
+        """
+        self._votes.append(face)
+        counts = np.bincount(np.fromiter(self._votes, int), minlength=len(self._faces))
+        k = 1 + int(np.argmax(counts[1:]))
+        if counts[k] <= counts[0] or counts[k] < 2:     # a majority, and never one frame alone
+            return False
+        s_k = self._faces[k]
+        self._q_nom = quat_normalize(quat_multiply(self._q_nom, quat_conjugate(s_k)))
+        # q' = q S^-1: body-frame error and angular velocity rotate by R(S) (q exp(d) S^-1 = q' exp(R d))
+        r = np.kron(np.eye(2), quat_to_matrix(s_k))
+        self._rot_kf.x = r @ self._rot_kf.x
+        self._rot_kf.P = r @ self._rot_kf.P @ r.T
+        self._votes = deque((int(self._relabel[j, k]) for j in self._votes), maxlen=self._votes.maxlen)
+        return True
 
     def _note_gated(self, q_meas: np.ndarray) -> bool:
         """Add a gated measurement to the confirmation window; True when the change is confirmed."""
@@ -312,13 +345,18 @@ class PoseFilter:
 
     def _apply_rotation(self, quaternion: np.ndarray) -> None:
         q_meas = self._prepare_measurement(quaternion, self._q_nom)
-        residual = quat_to_rotvec(quat_multiply(quat_conjugate(self._q_nom), q_meas))
+        face, q_used = self._nearest_face(q_meas) if self._faces is not None else (0, q_meas)
+        residual = quat_to_rotvec(quat_multiply(quat_conjugate(self._q_nom), q_used))
         residual_deg = math.degrees(float(np.linalg.norm(residual)))
         if residual_deg <= self.config.gate_deg:
+            self._status = "updated"
+            if self._faces is not None and self._vote(face):
+                residual = quat_to_rotvec(quat_multiply(quat_conjugate(self._q_nom), self._nearest_face(q_meas)[1]))
+                self._status = f"updated: face switched (most of the last {len(self._votes)} measurements show it)"
             self._rot_kf.update(residual.reshape(3, 1))
             self._fold_error_into_nominal()
             self._pending = []
-            self._coast_count, self._coasted, self._status = 0, False, "updated"
+            self._coast_count, self._coasted = 0, False
             return
         if self._note_gated(q_meas):
             self._init_rotation(self._pending[-1])
@@ -332,89 +370,6 @@ class PoseFilter:
                         f"{self.config.gate_deg:.0f} deg ({len(self._pending)}/{self.config.confirm_frames} to confirm)")
 
 
-# ------------------------------------------------------------------- tuning
-# A validation trajectory: (true_poses (T, 7), estimates Sequence[PoseEstimate][, Symmetry | None]).
-Trajectory = Sequence
-
-
-def _unpack(traj: Sequence, index: int) -> tuple[np.ndarray, Sequence[PoseEstimate], Symmetry | None]:
-    if len(traj) not in (2, 3):
-        raise ValueError(f"trajectory {index} must be (true_poses, estimates) or "
-                         f"(true_poses, estimates, symmetry), got {len(traj)} items")
-    poses = np.asarray(traj[0], dtype=np.float64)
-    estimates = traj[1]
-    symmetry = traj[2] if len(traj) == 3 else None
-    if poses.ndim != 2 or poses.shape[1] != 7 or len(estimates) != poses.shape[0]:
-        raise ValueError(f"trajectory {index}: true poses must be (T, 7) with one estimate per frame, "
-                         f"got poses {poses.shape} and {len(estimates)} estimates")
-    return poses, estimates, symmetry
-
-
-def score_filter(config: PoseFilterConfig | None, trajectories: Sequence[Trajectory],
-                 cm_per_deg: float = 1.0, invalid_penalty_deg: float = 180.0) -> float:
-    """Tuning objective (lower is better) of ``config`` on validation trajectories.
-
-    Per frame: rotation error in degrees (symmetry-folded unless the object is ``near_symmetric``)
-    plus ``1 / cm_per_deg`` times the position error in cm; an invalid output costs
-    ``invalid_penalty_deg``. Returns the mean over all frames of all trajectories. ``config=None``
-    scores the unfiltered estimates (what a filter has to beat).
-    """
-    total, count = 0.0, 0
-    for i, traj in enumerate(trajectories):
-        poses, estimates, symmetry = _unpack(traj, i)
-        flt = None if config is None else PoseFilter(symmetry=symmetry, config=config)
-        fold_sym = symmetry if (symmetry is not None and not symmetry.near_symmetric) else None
-        for pose, est in zip(poses, estimates):
-            out = est if flt is None else flt.update(est)
-            count += 1
-            if not out.valid:
-                total += invalid_penalty_deg
-                continue
-            q = fold_to_reference(out.quaternion, pose[3:], fold_sym)
-            ang = math.degrees(float(angular_error(pose[3:], q)))
-            pos_cm = 100.0 * float(np.linalg.norm(out.position - pose[:3]))
-            total += ang + pos_cm / cm_per_deg
-    if count == 0:
-        raise ValueError("no frames to score: pass at least one non-empty trajectory")
-    return total / count
-
-
-def _expand_candidates(candidates: Sequence[PoseFilterConfig] | Mapping[str, Sequence],
-                       base: PoseFilterConfig) -> list[PoseFilterConfig]:
-    if isinstance(candidates, Mapping):
-        names = {f.name for f in fields(PoseFilterConfig)}
-        unknown = sorted(set(candidates) - names)
-        if unknown:
-            raise ValueError(f"unknown PoseFilterConfig fields in candidates: {unknown}; "
-                             f"valid fields: {sorted(names)}")
-        keys = list(candidates)
-        return [replace(base, **dict(zip(keys, values)))
-                for values in itertools.product(*(candidates[k] for k in keys))]
-    out = list(candidates)
-    for c in out:
-        if not isinstance(c, PoseFilterConfig):
-            raise ValueError(f"candidates must be PoseFilterConfig instances or a field -> values grid, "
-                             f"got an item of type {type(c).__name__}")
-    return out
-
-
-def tune_filter(trajectories: Sequence[Trajectory],
-                candidates: Sequence[PoseFilterConfig] | Mapping[str, Sequence],
-                base: PoseFilterConfig = PoseFilterConfig()) -> PoseFilterConfig:
-    """Grid search: the candidate config with the lowest :func:`score_filter` on ``trajectories``.
-
-    Args:
-        trajectories: validation trajectories ``(true_poses (T, 7), estimates[, symmetry])``; use the
-            validation split only.
-        candidates: a list of configs, or a grid ``{field: [values, ...]}`` expanded over ``base``.
-        base: the config the grid varies (ignored for a list of configs).
-    Returns:
-        The best config (the first one among ties).
-    """
-    configs = _expand_candidates(candidates, base)
-    if not configs:
-        raise ValueError("candidates is empty: give at least one PoseFilterConfig or one value per field")
-    if not trajectories:
-        raise ValueError("trajectories is empty: give validation (true_poses, estimates) pairs")
-    scores = [score_filter(c, trajectories) for c in configs]
-    return configs[int(np.argmin(scores))]
+# The tuning helpers live in their own module; re-exported here, where users have imported them from.
+# (At the end: vihope.filter_tuning imports PoseFilter from this module.)
+from vihope.filter_tuning import load_filter_config, score_filter, tune_filter  # noqa: E402

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from pathlib import Path
 
 __all__ = ["tune_on_validation", "add_tune_command", "DEFAULT_GRID"]
 
@@ -20,6 +19,7 @@ DEFAULT_GRID = {
     "position_measurement_noise": [0.003, 0.006],
     "gate_deg": [35.0, 50.0, 70.0],
     "confirm_frames": [3, 5],
+    "face_window": [0, 50, 100],
 }
 
 
@@ -67,6 +67,8 @@ def add_tune_command(sub) -> None:
                         '\'{"gate_deg": [35, 90], "confirm_frames": [3, 5]}\' (default: DEFAULT_GRID)')
 
     def _run(args: argparse.Namespace) -> int:
+        from vihope.report import write_json   # (matplotlib: not at CLI start-up)
+
         grid = None
         if args.grid is not None:
             try:
@@ -76,9 +78,7 @@ def add_tune_command(sub) -> None:
             if not isinstance(grid, dict) or not all(isinstance(v, list) and v for v in grid.values()):
                 raise ValueError(f"--grid must map PoseFilterConfig fields to non-empty lists, got {args.grid!r}")
         fields, info = tune_on_validation(args.suite, args.method, grid)
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({**fields, "_tuned_on": info}, indent=1) + "\n")
+        out = write_json(args.out, {**fields, "_tuned_on": info})   # atomic: never a half-written file
         print(json.dumps({"written": str(out), **info}, indent=1))
         return 0
 
