@@ -38,7 +38,8 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     from vihope_env.sim import SimConfig
 
     suite = dataclasses.replace(load_suite(suite_name), seed_split="val")
-    specs = [m for m in suite.methods if m.kind != "oracle" and (method_name is None or m.name == method_name)]
+    # the default is the first estimator proper; an oracle (truth + controlled noise and flips) when named
+    specs = [m for m in suite.methods if (m.name == method_name if method_name is not None else m.kind != "oracle")]
     if not specs:
         raise ValueError(f"suite {suite.name} has no method {method_name!r} to tune on; "
                          f"choose from {[m.name for m in suite.methods]}")
@@ -60,7 +61,8 @@ def add_tune_command(sub) -> None:
     """Register ``tune-filter`` on the vihope-bench sub-parser."""
     p = sub.add_parser("tune-filter", help="tune the PoseFilter on validation trajectories")
     p.add_argument("--suite", default="quick")
-    p.add_argument("--method", default=None, help="method of the suite to tune on (default: the first non-oracle)")
+    p.add_argument("--method", default=None,
+                   help="method of the suite to tune on, an oracle included (default: the first non-oracle)")
     p.add_argument("--out", default="assets/filter/pose_filter_tuned.json")
     p.add_argument("--grid", default=None,
                    help='JSON object of PoseFilterConfig field -> list of values to search, e.g. '
