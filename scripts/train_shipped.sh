@@ -37,6 +37,13 @@ for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do
   vihope-train "${common[@]}" --out $R/$ablation --ablation $ablation --ae-epochs 0 \
                --init-from $C/stage_ae.pt --init-modules encoder,decoder --export assets/checkpoints/$ablation.pt
 done
+# No-Shape-Completion, session 10: what ViHOPE got after release 5 (image stage, pose stage, long
+# end-to-end stage, refit), in one run on top of its release-5 model, so the ablation is equally trained
+vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/no_shape_completion_r10 \
+             --ablation no_shape_completion --image-pose-head --ae-epochs 0 --image-epochs 40 --gan-epochs 0 \
+             --pose-epochs 120 --e2e-epochs 60 --refit-epochs 120 --lr-e2e 2e-4 --lr-schedule cosine \
+             --init-from $R/no_shape_completion/model.pt --init-modules encoder,decoder,image_encoder \
+             --export assets/checkpoints/no_shape_completion.pt
 vihope-train "${common[@]}" --out $R/no_vis_mlp --ablation no_vis_mlp --ae-epochs 0 --gan-epochs 0 \
              --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
              --export assets/checkpoints/no_vis_mlp.pt

@@ -190,3 +190,32 @@ def test_a_method_can_bring_its_own_filter_config(tmp_path):
     path.write_text(text)
     with pytest.raises(ValueError, match="not a PoseFilterConfig JSON"):
         run_track(str(path), tmp_path / "report2", progress=False)
+
+
+def test_tune_filter_on_a_named_oracle_prefers_face_consensus(tmp_path):
+    from vihope_env.bench.tune import tune_on_validation
+
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY.replace("steps = 80", "steps = 40"))
+    fields, info = tune_on_validation(str(path), "oracle", {"face_window": [0, 40], "confirm_frames": [3]},
+                                      progress=False)
+    assert info["method"] == "oracle" and info["split"] == "val" and info["trajectories"] == 1
+    # 20% independent flips of the scissors: the consensus keeps the right face through runs of them
+    assert fields["face_window"] == 40
+    assert info["score_tuned"] < info["score_default"] < info["score_raw"]
+    with pytest.raises(ValueError, match="no method 'nosuch' to tune on"):
+        tune_on_validation(str(path), "nosuch", progress=False)
+    only_oracle = TINY[:TINY.index('[[methods]]\nname = "missing"')]
+    path.write_text(only_oracle)
+    with pytest.raises(ValueError, match="no method None to tune on"):   # no default: oracles must be named
+        tune_on_validation(str(path), None, progress=False)
+
+
+def test_shipped_suites_name_filter_files_that_load():
+    from vihope.filter import load_filter_config
+    from vihope.resources import resource_path
+
+    for name in ("quick", "standard", "full", "quick_sensor_noise", "refine_ablation"):
+        for m in load_suite(name).methods:
+            if m.filter_config is not None:
+                load_filter_config(resource_path("assets", m.filter_config))
