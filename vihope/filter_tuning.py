@@ -45,7 +45,6 @@ def load_filter_config(path: str | os.PathLike, dt: float | None = None) -> Pose
     return PoseFilterConfig(**d)
 
 
-
 # A validation trajectory: (true_poses (T, 7), estimates Sequence[PoseEstimate][, Symmetry | None]).
 Trajectory = Sequence
 

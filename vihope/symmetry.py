@@ -130,7 +130,7 @@ def flip_hypotheses(symmetry: Symmetry | None, max_size: int = 48) -> np.ndarray
     """
     gens = list(_HALF_TURNS)
     if symmetry is not None and symmetry.near_symmetric:
-        gens += [quat_normalize(np.asarray(q, dtype=np.float64)) for q in symmetry.discrete]
+        gens += list(discrete_set(symmetry)[1:])     # the declared ones, normalised (identity dropped)
     members = [np.array([1.0, 0.0, 0.0, 0.0])]
     frontier = list(members)
     while frontier and len(members) < max_size:
