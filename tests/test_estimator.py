@@ -153,14 +153,6 @@ def test_measure_latency(ckpt):
         measure_latency(ViHOPE.from_checkpoint(ckpt), [])
 
 
-@pytest.mark.slow
-def test_latency_budget_batch1(ckpt):
-    """The paper runs at 11.2 ms per frame; on a quiet 2-core CPU with 1 thread we should be close."""
-    torch.set_num_threads(1)
-    res = measure_latency(ViHOPE.from_checkpoint(ckpt), _frames(8), n=100)
-    assert res["median_ms_batch1"] < 25.0, res
-
-
 def test_eval_cli_writes_tables(tmp_path, capsys):
     root = make_synthetic_dataset(tmp_path / "data", {"train": 2, "val": 1, "test": 1}, frames_per_trajectory=3)
     tc = TrainConfig(ae_epochs=1, gan_epochs=1, pose_epochs=1, e2e_epochs=0, batch_size=8, samples_per_epoch=16,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from vihope_env import tactile_kernel
 from vihope_env.bench.perf import run_perf
 
@@ -107,3 +109,27 @@ def test_perf_compare_pairs_two_checkouts(tmp_path, capsys):
         compare_checkouts(tmp_path, pairs=1, steps=1)
     assert main(["perf-compare", "--baseline", str(other), "--pairs", "1", "--steps", "2"]) == 0
     assert '"speedup_median"' in capsys.readouterr().out
+
+
+def test_latency_command_reports_estimator_icp_and_filter(capsys):
+    import json
+
+    from vihope_env.cli.bench import main
+
+    assert main(["latency", "-n", "3", "--batch-size", "4"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    est = out["estimator"]
+    assert est["median_ms_batch1"] > 0 and est["p90_ms_batch1"] >= est["median_ms_batch1"]
+    assert est["throughput_fps_batch_B"] > 0 and est["n"] == 3
+    assert out["icp_median_ms_batch1"] > 0
+    assert 0 < out["filter_update_median_ms"] < est["median_ms_batch1"] * 10
+
+
+def test_filter_update_ms_times_real_updates():
+    from vihope.frame import PoseEstimate
+    from vihope_env.bench.latency import filter_update_ms
+
+    ests = [PoseEstimate(np.array([0.0, 0.0, 0.3 + 1e-4 * i]), np.array([1.0, 0.01 * i, 0.0, 0.0]),
+                         valid=True, reason="", latency_ms=1.0) for i in range(10)]
+    ms = filter_update_ms(ests, symmetry=None, dt=0.04, repeats=30)
+    assert np.isfinite(ms) and ms > 0

@@ -89,3 +89,24 @@ def test_input_statistics_floor_never_amplifies_a_narrow_column():
     torch.testing.assert_close(heads.input_std, torch.stack([torch.tensor(0.1), spread[1], spread[2], spread[3]]))
     with pytest.raises(ValueError, match=r"min_std must be \(4,\)"):
         heads.set_input_statistics(feats, min_std=torch.zeros(3))
+
+
+def test_quat_multiply_composes_rotations_and_broadcasts():
+    from vihope.geometry import quat_multiply, quat_to_matrix
+    rng = np.random.default_rng(3)
+    a, b = random_quaternion(rng, 6), random_quaternion(rng, 6)
+    ab = quat_multiply(a, b)
+    assert np.allclose(quat_to_matrix(ab), quat_to_matrix(a) @ quat_to_matrix(b), atol=1e-12)
+    # the scalar path (two (4,) inputs) and the broadcast path give the same bits
+    singles = np.stack([quat_multiply(a[i], b[i]) for i in range(6)])
+    assert singles.tobytes() == ab.tobytes()
+    grid = quat_multiply(a[:, None], b[None, :])
+    assert grid.shape == (6, 6, 4)
+    assert grid[2, 4].tobytes() == quat_multiply(a[2], b[4]).tobytes()
+    assert quat_multiply(a[0], b).shape == (6, 4)
+
+
+def test_quat_multiply_rejects_non_quaternions():
+    from vihope.geometry import quat_multiply
+    with pytest.raises(ValueError, match="last dimension 4"):
+        quat_multiply(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))

@@ -1,5 +1,5 @@
 """``vihope-bench latency``: estimator latency at batch 1 (median) and batch throughput, on frames
-rendered by the env, with the ICP tracker measured in the same run as the reference."""
+rendered by the env, with the ICP tracker and one temporal-filter update measured in the same run."""
 
 from __future__ import annotations
 
@@ -9,17 +9,21 @@ import time
 
 import numpy as np
 
-__all__ = ["collect_frames", "run_latency", "add_latency_command"]
+__all__ = ["collect_frames", "filter_update_ms", "run_latency", "add_latency_command"]
 
 
-def collect_frames(n: int = 32, object_name: str = "mustard_bottle", seed: int = 0) -> list:
-    """``n`` frames of one scripted trajectory (held-out test seed)."""
+def collect_frames(n: int = 32, object_name: str = "mustard_bottle", seed: int = 0,
+                   with_info: bool = False) -> list:
+    """``n`` frames of one scripted trajectory (held-out test seed); with ``with_info``, also the
+    first reset's ``info`` (its ``symmetry``, control step), as ``(frames, info)``."""
     import gymnasium as gym
     import vihope_env  # noqa: F401
     from vihope_env.frames import frame_from_obs
 
     env = gym.make("ViHOPE-InHand-v0", object_name=object_name, max_episode_steps=10**6)
     obs, info = env.reset(seed=seed)
+    first_info = info
+    dt = float(env.unwrapped.sim_config.timestep * env.unwrapped.sim_config.n_substeps)
     frames = [frame_from_obs(obs, info)]
     zero = np.zeros(env.action_space.shape, np.float32)
     while len(frames) < n:
@@ -28,7 +32,7 @@ def collect_frames(n: int = 32, object_name: str = "mustard_bottle", seed: int =
         if term or trunc:
             obs, info = env.reset(seed=seed + len(frames))
     env.close()
-    return frames
+    return (frames, {**first_info, "dt": dt}) if with_info else frames
 
 
 def _median_ms(estimator, frames, repeats: int) -> float:
@@ -41,8 +45,30 @@ def _median_ms(estimator, frames, repeats: int) -> float:
     return float(np.median(times))
 
 
+def filter_update_ms(estimates: list, symmetry: dict | None, dt: float, repeats: int = 200) -> float:
+    """Median wall time (ms) of one :meth:`vihope.filter.PoseFilter.update` with the shipped ViHOPE
+    filter file, cycling through ``estimates`` (the track is re-initialised each pass)."""
+    from vihope.filter import PoseFilter, load_filter_config
+    from vihope.resources import resource_path
+    from vihope.symmetry import Symmetry
+
+    config = load_filter_config(resource_path("assets", "filter/pose_filter_vihope.json"), dt=dt)
+    flt = PoseFilter(Symmetry.from_dict(symmetry) if symmetry else None, config)
+    times = []
+    for i in range(repeats):
+        if i % len(estimates) == 0:
+            flt.reset()
+            flt.update(estimates[0])
+            continue
+        t0 = time.perf_counter()
+        flt.update(estimates[i % len(estimates)])
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
 def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 32) -> dict:
-    """Latency of the checkpoint's estimator (None = shipped ViHOPE) and of ICP, same frames, same run."""
+    """Latency of the checkpoint's estimator (None = shipped ViHOPE), of ICP and of one filter update
+    (on the estimator's outputs), same frames, same run."""
     import torch
 
     from vihope.estimator import load_estimator, measure_latency
@@ -50,10 +76,12 @@ def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 3
     from vihope_env.estimators import make_icp_tracker
 
     path = checkpoint or resource_path("assets", "checkpoints/vihope_default.pt")
-    frames = collect_frames(max(batch_size, 32))
+    frames, info = collect_frames(max(batch_size, 32), with_info=True)
     est = load_estimator(path)
     out = {"checkpoint": str(path), "torch_threads": torch.get_num_threads(),
            "estimator": measure_latency(est, frames, n=n)}
+    out["filter_update_median_ms"] = filter_update_ms([est.estimate(f) for f in frames],
+                                                      info.get("symmetry"), info["dt"])
     icp = make_icp_tracker(["mustard_bottle"])
     out["icp_median_ms_batch1"] = _median_ms(icp, frames, min(n, 50))
     return out
