@@ -8,7 +8,8 @@
 #    stage_gan.pt (release 5), then release 7's image stage + cGAN + pose + end-to-end + refit
 #    stages on top of it (release 7), then release 9's long end-to-end + refit stages (the shipped
 #    ViHOPE), and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
-#    the cGAN; the others: the autoencoder), so only the switched part differs; 3. the baselines.
+#    the cGAN; the others: the autoencoder), so only the switched part differs, then given the
+#    same training after release 5 as ViHOPE; 3. the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
@@ -33,20 +34,24 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 60 --refit-epochs 120 \
              --lr-e2e 2e-4 --lr-schedule cosine --init-from $R/vihope_r7/model.pt \
              --export assets/checkpoints/vihope_default.pt
+# the ablations' release-5 models, each from the snapshot it shares with the full model
 for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do
   vihope-train "${common[@]}" --out $R/$ablation --ablation $ablation --ae-epochs 0 \
-               --init-from $C/stage_ae.pt --init-modules encoder,decoder --export assets/checkpoints/$ablation.pt
+               --init-from $C/stage_ae.pt --init-modules encoder,decoder
 done
-# No-Shape-Completion, session 10: what ViHOPE got after release 5 (image stage, pose stage, long
-# end-to-end stage, refit), in one run on top of its release-5 model, so the ablation is equally trained
-vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/no_shape_completion_r10 \
-             --ablation no_shape_completion --image-pose-head --ae-epochs 0 --image-epochs 40 --gan-epochs 0 \
-             --pose-epochs 120 --e2e-epochs 60 --refit-epochs 120 --lr-e2e 2e-4 --lr-schedule cosine \
-             --init-from $R/no_shape_completion/model.pt --init-modules encoder,decoder,image_encoder \
-             --export assets/checkpoints/no_shape_completion.pt
 vihope-train "${common[@]}" --out $R/no_vis_mlp --ablation no_vis_mlp --ae-epochs 0 --gan-epochs 0 \
-             --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder \
-             --export assets/checkpoints/no_vis_mlp.pt
+             --init-from $C/stage_gan.pt --init-modules encoder,decoder,generator,discriminator,image_encoder
+# the shipped ablations (sessions 10-11): what ViHOPE got after release 5 (image stage, cGAN stage
+# where the model has one, pose stage, long end-to-end stage, refit), in one run on top of each
+# ablation's release-5 model, so that every ablation is trained as the full model was
+for ablation in no_shape_completion no_tactile no_vis_mlp no_vis_gan no_point_cloud; do
+  gan=6 modules=encoder,decoder,generator,discriminator,image_encoder
+  if [ "$ablation" = no_shape_completion ]; then gan=0 modules=encoder,decoder,image_encoder; fi
+  vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/${ablation}_r11 \
+               --ablation $ablation --image-pose-head --ae-epochs 0 --image-epochs 40 --gan-epochs $gan \
+               --pose-epochs 120 --e2e-epochs 60 --refit-epochs 120 --lr-e2e 2e-4 --lr-schedule cosine \
+               --init-from $R/$ablation/model.pt --init-modules $modules --export assets/checkpoints/$ablation.pt
+done
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
