@@ -171,4 +171,26 @@ def test_eval_cli_writes_tables(tmp_path, capsys):
     assert (tmp_path / "rep" / "occlusion_position.png").stat().st_size > 0
     res = json.loads((tmp_path / "rep" / "results.json").read_text())
     assert res["methods"][0]["name"] == "ViHOPE" and "0" in res["methods"][0]["tactile_sweep"]
+    assert "Paired against ViHOPE" in text and 0 < res["paired"]["No-Point-Cloud"]["frames"] <= res["methods"][0]["n"]
     assert eval_main(["--data", str(root), "--out", str(tmp_path / "r2"), "--checkpoint", "nope.pt"]) == 2
+
+
+def test_paired_section_matches_frames_across_models_and_clusters_by_trajectory():
+    from vihope.train.evaluation import _paired_section
+
+    rng = np.random.default_rng(0)
+    n = 12                                               # 3 trajectories x 4 frames, one object
+    ref = {"object_id": np.zeros(n, np.int64), "traj_seed": np.repeat([5, 6, 7], 4),
+           "frame_index": np.tile(np.arange(4), 3)}
+    for m in ("position_cm", "angular_sym_deg", "add_s_cm"):
+        ref[m] = rng.uniform(0.0, 10.0, n)
+    order = rng.permutation(n)[:-1]                      # the other model: shuffled, one frame dropped
+    other = {k: v[order] for k, v in ref.items()}
+    other["angular_sym_deg"] = other["angular_sym_deg"] - 2.0
+    md, out = _paired_section([{"name": "A", "samples": ref}, {"name": "B", "samples": other}])
+    b = out["B"]
+    assert out["reference"] == "A" and b["frames"] == n - 1 and b["trajectories"] == 3
+    assert b["position_cm"]["mean"] == pytest.approx(0.0) and b["position_cm"]["ci95"] == pytest.approx(0.0)
+    assert b["angular_sym_deg"]["mean"] == pytest.approx(-2.0)
+    assert "Paired against A" in "".join(md) and "-2.000 ± 0.000" in "".join(md)
+    assert _paired_section([{"name": "A", "samples": ref}]) == ([], {})

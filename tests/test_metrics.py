@@ -193,3 +193,17 @@ def test_flip_rate():
     assert math.isnan(flip_rate(np.array([])))
     with pytest.raises(ValueError, match="threshold_deg"):
         flip_rate(np.array([1.0]), threshold_deg=200.0)
+
+
+def test_paired_difference_counts_each_group_once():
+    from vihope.metrics import paired_difference_ci95
+    a = np.array([1.0, 1.0, 1.0, 1.0, 1.0])
+    b = np.array([2.0, 4.0, 1.0, 1.0, np.inf])          # group 0: +1, +3 -> +2; group 1: 0 (the inf pair is left out)
+    mean, half, n = paired_difference_ci95(a, b, np.array([0, 0, 1, 1, 1]))
+    assert n == 2 and mean == pytest.approx(1.0)
+    assert half == pytest.approx(12.7062 * np.std([2.0, 0.0], ddof=1) / np.sqrt(2), rel=1e-4)
+    m, h, n = paired_difference_ci95(a, a, np.zeros(5))   # one group: no spread to estimate
+    assert m == 0.0 and math.isnan(h) and n == 1
+    assert np.isnan(paired_difference_ci95(np.array([np.nan]), np.array([1.0]), np.array([0]))[0])
+    with pytest.raises(ValueError, match="same length"):
+        paired_difference_ci95(a, b[:3], np.zeros(5))

@@ -40,6 +40,7 @@ __all__ = [
     "voxel_chamfer",
     "fscore",
     "mean_ci95",
+    "paired_difference_ci95",
     "flip_rate",
 ]
 
@@ -251,6 +252,33 @@ def mean_ci95(x: np.ndarray) -> tuple[float, float]:
         return mean, math.nan
     q = float(student_t.ppf(0.975, df=n - 1)) if n < 30 else 1.96
     return mean, q * float(np.std(v, ddof=1)) / math.sqrt(n)
+
+
+def paired_difference_ci95(a: np.ndarray, b: np.ndarray, groups: np.ndarray) -> tuple[float, float, int]:
+    """Mean of ``b - a`` on paired frames, with a 95 % CI that treats each group as one sample.
+
+    Frames of one trajectory are not independent, so the difference is averaged per group
+    (trajectory) first, and the half-width is :func:`mean_ci95` over those group means.
+
+    Args:
+        a, b: ``(N,)`` per-frame values of two methods on the same N frames.
+        groups: ``(N,)`` integer label of each frame's group (e.g. its trajectory).
+    Returns:
+        ``(mean difference over groups, 95 % half-width, number of groups)``; pairs with a
+        non-finite value in ``a`` or ``b`` are left out (no pairs: ``(nan, nan, 0)``).
+    """
+    a = np.asarray(a, dtype=np.float64).ravel()
+    b = np.asarray(b, dtype=np.float64).ravel()
+    g = np.asarray(groups).ravel()
+    if not (a.shape == b.shape == g.shape):
+        raise ValueError(f"a, b and groups must have the same length, got {a.shape}, {b.shape} and {g.shape}")
+    ok = np.isfinite(a) & np.isfinite(b)
+    if not ok.any():
+        return math.nan, math.nan, 0
+    labels, inverse = np.unique(g[ok], return_inverse=True)
+    per_group = np.bincount(inverse, weights=(b - a)[ok]) / np.bincount(inverse)
+    mean, half = mean_ci95(per_group)
+    return mean, half, int(labels.size)
 
 
 def flip_rate(ang_err_deg: np.ndarray, threshold_deg: float = 90.0) -> float:

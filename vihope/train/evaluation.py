@@ -14,7 +14,7 @@ import numpy as np
 
 from vihope.checkpoint import load_model
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.metrics import mean_ci95
+from vihope.metrics import mean_ci95, paired_difference_ci95
 from vihope.models import ModelConfig
 from vihope.report import binned_stats, format_mean_ci, markdown_table, plot_binned, write_json
 from vihope.train.validate import predict_dataset, score_predictions
@@ -50,7 +50,7 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
 
     Returns:
         dict with ``name``, ``shape_name``, ``config`` (ModelConfig), ``object_names``, ``samples``
-        (per-sample arrays: object_id, occlusion, tactile_count, metrics) and ``tactile_sweep``
+        (per-sample arrays: object_id, occlusion, tactile_count, traj_seed, frame_index, metrics) and ``tactile_sweep``
         ({k: per-sample pose metrics with at most k tactile points}) for models that use tactile.
     """
     model, config, _, _ = load_model(path)
@@ -58,7 +58,8 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
     ds = VisuoTactileDataset(data_root, split, compute_targets=config.predicts_shape, **kw)
     model_points = ds.library.model_points.numpy()
     pred = predict_dataset(model, ds, batch_size, max_samples)
-    samples = {k: pred[k] for k in ("object_id", "occlusion", "tactile_count", "n_tactile")}
+    samples = {k: pred[k] for k in ("object_id", "occlusion", "tactile_count", "n_tactile", "traj_seed",
+                                    "frame_index")}
     symmetries = ds.library.symmetries
     samples.update(score_predictions(pred, model_points, config.voxel.extent, symmetries))
     sweep: dict[int, dict[str, np.ndarray]] = {}
@@ -103,6 +104,8 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
                "Angular-S: the angular error after folding the estimate onto its symmetry-equivalent nearest the "
                "truth (a can turned about its axis is not wrong; near-symmetric objects such as the mustard "
                "bottle keep the plain error, since their appearance tells the poses apart).\n"]
+        paired_md, summary["paired"] = _paired_section(pose)
+        md += paired_md
         md += _per_object(pose)
         _plot_per_object(pose, out / "per_object.png")
         md.append("![per object](per_object.png)\n")
@@ -132,6 +135,46 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
     text = "\n".join(md)
     (out / "report.md").write_text(text)
     return text
+
+
+_PAIRED_METRICS = (("position_cm", "Δ Position (cm)"), ("angular_sym_deg", "Δ Angular-S (deg)"),
+                   ("add_s_cm", "Δ ADD-S (cm)"))
+
+
+def _frame_keys(samples: dict) -> list[tuple[int, int, int]]:
+    """``(object_id, traj_seed, frame_index)`` of each sample: the same frame under any model."""
+    return list(zip(samples["object_id"].tolist(), samples["traj_seed"].tolist(), samples["frame_index"].tolist()))
+
+
+def _paired_section(pose: Sequence[dict]) -> tuple[list[str], dict]:
+    """Every pose method against the first one, on the frames both scored, clustered by trajectory."""
+    if len(pose) < 2:
+        return [], {}
+    ref = pose[0]
+    ref_index = {k: i for i, k in enumerate(_frame_keys(ref["samples"]))}
+    rows, out = [], {"reference": ref["name"]}
+    for r in pose[1:]:
+        s = r["samples"]
+        pairs = np.array([(ref_index[k], i) for i, k in enumerate(_frame_keys(s)) if k in ref_index],
+                         dtype=np.int64).reshape(-1, 2)
+        ia, ib = pairs[:, 0], pairs[:, 1]
+        groups = s["object_id"][ib].astype(np.int64) * (1 << 32) + s["traj_seed"][ib]
+        entry, cells = {"frames": int(ib.size)}, []
+        for m, _ in _PAIRED_METRICS:
+            mean, half, n_traj = paired_difference_ci95(ref["samples"][m][ia], s[m][ib], groups)
+            entry[m] = {"mean": mean, "ci95": half}
+            entry["trajectories"] = n_traj
+            cells.append(f"{mean:+.3f} ± {half:.3f}")
+        out[r["name"]] = entry
+        rows.append([r["name"], str(entry["frames"]), str(entry["trajectories"])] + cells)
+    md = [f"## Paired against {ref['name']} (by trajectory)\n",
+          markdown_table(["Method", "frames", "trajectories"] + [h for _, h in _PAIRED_METRICS], rows),
+          f"Each method's error minus {ref['name']}'s on the frames both scored: negative means lower error "
+          f"than {ref['name']}. Frames of one trajectory are not independent, so each trajectory's mean "
+          "difference counts as one sample, and ± is the 95% CI over trajectories. An interval that excludes 0 "
+          "is a difference these test trajectories show; the per-frame intervals of Table II are narrower "
+          "than the data supports.\n"]
+    return md, out
 
 
 def _per_object_numbers(r: dict) -> dict:

@@ -53,7 +53,7 @@ def predict_dataset(model: nn.Module, dataset: VisuoTactileDataset, batch_size: 
 
     Returns:
         ``index (N,)``, ``object_id``, ``pose_true (N,7)``, ``occlusion``, ``n_tactile``,
-        ``tactile_count``, and where the model predicts them ``pose_est (N,7)`` (canonical
+        ``tactile_count``, ``traj_seed``, ``frame_index``, and where the model predicts them ``pose_est (N,7)`` (canonical
         quaternion), ``voxels (N,R,R,R) bool`` (threshold 0.5) with ``voxels_true``.
     """
     n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
@@ -66,7 +66,8 @@ def predict_dataset(model: nn.Module, dataset: VisuoTactileDataset, batch_size: 
             out = model(batch, decode=cfg.predicts_shape)
             row = {"index": idx, "object_id": batch["object_id"].numpy(), "pose_true": batch["pose"].numpy(),
                    "occlusion": batch["occlusion"].numpy(), "n_tactile": batch["n_tactile"].numpy(),
-                   "tactile_count": batch["tactile_count"].numpy()}
+                   "tactile_count": batch["tactile_count"].numpy(), "traj_seed": batch["traj_seed"].numpy(),
+                   "frame_index": batch["frame_index"].numpy()}
             if cfg.predicts_pose:
                 q = out["quaternion"].double()
                 q = torch.where(q[:, :1] < 0, -q, q)
