@@ -50,6 +50,9 @@ def test_tiny_suite_writes_report(tmp_path):
     assert m["filtered"]["flip_rate"] <= 0.5 * m["raw"]["flip_rate"]
     assert "missing" in data["skipped_methods"]
     assert "| oracle | filtered |" in (out / "report.md").read_text()
+    effect = m["filter_effect"]
+    assert effect["trajectories"] == 1 and effect["angular_sym"]["mean"] < 0   # the filter removes flips
+    assert "## Filter effect (paired by trajectory)" in (out / "report.md").read_text()
 
 
 def test_shipped_suites_load():
@@ -219,3 +222,23 @@ def test_shipped_suites_name_filter_files_that_load():
         for m in load_suite(name).methods:
             if m.filter_config is not None:
                 load_filter_config(resource_path("assets", m.filter_config))
+
+
+def test_filter_effect_pairs_frames_and_counts_trajectories_once():
+    import numpy as np
+
+    from vihope_env.bench.scoring import FrameErrors, filter_effect
+
+    def errs(ang, valid):
+        n = len(ang)
+        z = np.full(n, 0.01)
+        return FrameErrors(z, np.asarray(ang, float), np.asarray(ang, float), z, z, np.asarray(valid, bool), z)
+
+    raw = [errs([10, 170, 10], [1, 1, 1]), errs([20, 20], [1, 1])]
+    flt = [errs([9, 9, np.nan], [1, 1, 0]), errs([18, 18], [1, 1])]
+    e = filter_effect(raw, flt)
+    # trajectory 1: -1 and -161 (the invalid third frame is left out) -> -81; trajectory 2: -2
+    assert e["trajectories"] == 2 and e["angular_sym"]["mean"] == pytest.approx((-81 - 2) / 2)
+    assert e["position"]["mean"] == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="same frames"):
+        filter_effect(raw, flt[:1])

@@ -11,10 +11,12 @@ import numpy as np
 
 from vihope.filter import PoseFilter, PoseFilterConfig
 from vihope.frame import PoseEstimate, VisuoTactileFrame
-from vihope.metrics import add, add_s, angular_error_deg, angular_error_sym_deg, position_error
+from vihope.metrics import (add, add_s, angular_error_deg, angular_error_sym_deg, paired_difference_ci95,
+                            position_error)
 from vihope.symmetry import Symmetry
 
-__all__ = ["FrameErrors", "run_on_trajectory", "raw_estimates", "frame_errors", "subsample_tactile", "make_method"]
+__all__ = ["FrameErrors", "run_on_trajectory", "raw_estimates", "frame_errors", "filter_effect", "subsample_tactile",
+           "make_method"]
 
 
 @dataclass
@@ -104,6 +106,28 @@ def frame_errors(estimates: list[PoseEstimate], true_poses: np.ndarray, model_po
     for arr in (pos, ang, ang_sym, a, s):
         arr[nan] = np.nan
     return FrameErrors(pos, ang, ang_sym, a, s, valid, np.array([e.latency_ms for e in estimates], float))
+
+
+def filter_effect(raw: list[FrameErrors], filtered: list[FrameErrors]) -> dict[str, Any]:
+    """Filtered minus raw error, frame by frame, with 95% intervals over trajectories.
+
+    Args:
+        raw, filtered: one :class:`FrameErrors` per trajectory, the same frames in both.
+    Returns:
+        ``{"position" (cm), "angular_sym" (deg), "add_s" (cm): {"mean", "ci95"}, "trajectories"}``;
+        negative means the filter lowered the error. Frames invalid in either are left out.
+    """
+    if not raw or len(raw) != len(filtered) or any(len(a.valid) != len(b.valid) for a, b in zip(raw, filtered)):
+        raise ValueError("filter_effect needs the raw and filtered errors of the same frames of one or more "
+                         f"trajectories, got {len(raw)} raw and {len(filtered)} filtered trajectories")
+    groups = np.concatenate([np.full(len(e.valid), i) for i, e in enumerate(raw)])
+    r, f = FrameErrors.concat(raw), FrameErrors.concat(filtered)
+    out: dict[str, Any] = {}
+    for key, scale in (("position", 100.0), ("angular_sym", 1.0), ("add_s", 100.0)):
+        mean, half, out["trajectories"] = paired_difference_ci95(getattr(r, key) * scale, getattr(f, key) * scale,
+                                                                 groups)
+        out[key] = {"mean": mean, "ci95": half}
+    return out
 
 
 def subsample_tactile(frame: VisuoTactileFrame, budget: int, rng: np.random.Generator) -> VisuoTactileFrame:

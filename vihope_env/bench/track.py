@@ -21,8 +21,8 @@ from vihope.filter import PoseFilterConfig, load_filter_config
 from vihope.metrics import mean_ci95
 from vihope.report import binned_stats, markdown_table, plot_binned, plot_series, write_json
 from vihope_env.bench.rollout import record_trajectories
-from vihope_env.bench.scoring import (FrameErrors, frame_errors, make_method, raw_estimates, run_on_trajectory,
-                                      subsample_tactile)
+from vihope_env.bench.scoring import (FrameErrors, filter_effect, frame_errors, make_method, raw_estimates,
+                                      run_on_trajectory, subsample_tactile)
 from vihope_env.bench.suite import load_suite
 
 __all__ = ["run_track", "add_track_command", "FLIP_DEG"]
@@ -141,6 +141,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
         raw_flip = entry["raw"]["symmetric_objects"]["flip_rate"]
         flt_flip = entry["filtered"]["symmetric_objects"]["flip_rate"]
         entry["flip_reduction_symmetric"] = (1.0 - flt_flip / raw_flip) if raw_flip and raw_flip > 0 else None
+        entry["filter_effect"] = filter_effect(errs["raw"], errs["filtered"])
         entry["filter_config"] = {"source": fcfg_source[name], **method_fcfg[name].__dict__}
         results["methods"][name] = entry
     in_sweep = _sweep_indices(trajs, suite.sweep_trajectories)
@@ -157,6 +158,11 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     write_json(out / "results.json", results)
     (out / "report.md").write_text(render_report(results, suite))
     return results
+
+
+def _signed(stat: dict) -> str:
+    """``+1.234 ± 0.567`` of a ``{"mean", "ci95"}`` difference."""
+    return f"{stat['mean']:+.3f} ± {stat['ci95']:.3f}"
 
 
 def _sweep_indices(trajs, per_object: int) -> list[int]:
@@ -302,6 +308,14 @@ def render_report(results: dict[str, Any], suite) -> str:
               "other objects: angular sym. error raw vs filtered (deg).", "",
               markdown_table(["Method", "Flips raw", "Flips filtered", "Reduction", "Angular others raw",
                               "Angular others filtered"], rows), ""]
+    rows = [[name, str(e["filter_effect"]["trajectories"])]
+            + [_signed(e["filter_effect"][k]) for k in ("position", "angular_sym", "add_s")]
+            for name, e in results["methods"].items()]
+    lines += ["## Filter effect (paired by trajectory)", "", "Filtered minus raw error on the same frames "
+              "(negative: the filter helps); ± is the 95% interval over trajectories, each trajectory's mean "
+              "difference counting once (its frames are not independent).", "",
+              markdown_table(["Method", "Trajectories", "Δ Position (cm)", "Δ Angular sym. (deg)", "Δ ADD-S (cm)"],
+                             rows), ""]
     rows = []
     for name, entry in results["methods"].items():
         for obj, s in entry["filtered"]["per_object"].items():
