@@ -194,3 +194,15 @@ def test_paired_section_matches_frames_across_models_and_clusters_by_trajectory(
     assert b["angular_sym_deg"]["mean"] == pytest.approx(-2.0)
     assert "Paired against A" in "".join(md) and "-2.000 ± 0.000" in "".join(md)
     assert _paired_section([{"name": "A", "samples": ref}]) == ([], {})
+
+
+def test_report_tells_two_checkpoints_of_one_model_apart():
+    from vihope.train.evaluation import _with_unique_names
+
+    rs = [{"name": "ViHOPE", "shape_name": "ViHOPE", "checkpoint": "runs/a/model.pt"},
+          {"name": "ViHOPE", "shape_name": "ViHOPE", "checkpoint": "runs/b/model.pt"},
+          {"name": "ViHOPE", "shape_name": "ViHOPE", "checkpoint": "runs/b/model.pt"},
+          {"name": "ViTa-style", "shape_name": "ViTa-style", "checkpoint": "runs/c/model.pt"}]
+    names = [r["name"] for r in _with_unique_names(rs)]
+    assert names == ["ViHOPE (a/model.pt)", "ViHOPE (b/model.pt) #1", "ViHOPE (b/model.pt) #2", "ViTa-style"]
+    assert rs[0]["name"] == "ViHOPE"          # the caller's results are left as they were

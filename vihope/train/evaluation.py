@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import os
+from collections import Counter
 from pathlib import Path
 from typing import Sequence
 
@@ -83,7 +84,12 @@ def _check(flag: bool) -> str:
 
 
 def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str) -> str:
-    """Write ``report.md``, ``results.json`` and PNG plots into ``out_dir``; returns the Markdown."""
+    """Write ``report.md``, ``results.json`` and PNG plots into ``out_dir``; returns the Markdown.
+
+    Models that share a row name (two checkpoints of one model) are told apart by their
+    checkpoint's folder and file name.
+    """
+    results = _with_unique_names(results)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     md = [f"# ViHOPE evaluation ({split} split)\n"]
@@ -139,6 +145,25 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
 
 _PAIRED_METRICS = (("position_cm", "Δ Position (cm)"), ("angular_sym_deg", "Δ Angular-S (deg)"),
                    ("add_s_cm", "Δ ADD-S (cm)"))
+
+
+def _with_unique_names(results: Sequence[dict]) -> list[dict]:
+    """Copies of ``results`` whose repeated ``name`` / ``shape_name`` carry ``(folder/file)`` of the
+    checkpoint, then ``#k`` if still repeated, so no table row or plotted series is merged."""
+    results = [dict(r) for r in results]
+    for key in ("name", "shape_name"):
+        counts = Counter(r[key] for r in results)
+        for r in results:
+            if counts[r[key]] > 1:
+                path = Path(r["checkpoint"])
+                r[key] = f"{r[key]} ({path.parent.name}/{path.name})"
+        counts, seen = Counter(r[key] for r in results), Counter()
+        for r in results:
+            if counts[r[key]] > 1:
+                base = r[key]
+                seen[base] += 1
+                r[key] = f"{base} #{seen[base]}"
+    return results
 
 
 def _frame_keys(samples: dict) -> list[tuple[int, int, int]]:
