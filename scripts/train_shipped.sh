@@ -50,7 +50,14 @@ for ablation in no_shape_completion no_tactile no_vis_mlp no_vis_gan no_point_cl
   vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/${ablation}_r11 \
                --ablation $ablation --image-pose-head --ae-epochs 0 --image-epochs 40 --gan-epochs $gan \
                --pose-epochs 120 --e2e-epochs 60 --refit-epochs 120 --lr-e2e 2e-4 --lr-schedule cosine \
-               --init-from $R/$ablation/model.pt --init-modules $modules --export assets/checkpoints/$ablation.pt
+               --init-from $R/$ablation/model.pt --init-modules $modules
+  # ship the snapshot after the end-to-end stage or after the refit, whichever has the lower
+  # Angular-S on the whole validation split (the refit is the better one for all but No-Vis-MLP)
+  vihope-eval --data "$DATA" --split val --out $R/${ablation}_r11/val --tactile-sweep '' \
+              --checkpoint $R/${ablation}_r11/model.pt $R/${ablation}_r11/stage_e2e.pt
+  best=$(python -c 'import json, sys; m = json.load(open(sys.argv[1]))["methods"]
+print(min(m, key=lambda e: e["angular_sym_deg"]["mean"])["checkpoint"])' $R/${ablation}_r11/val/results.json)
+  cp "$best" assets/checkpoints/$ablation.pt
 done
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt

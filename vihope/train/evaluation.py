@@ -197,7 +197,7 @@ def _paired_section(pose: Sequence[dict]) -> tuple[list[str], dict]:
           f"Each method's error minus {ref['name']}'s on the frames both scored: negative means lower error "
           f"than {ref['name']}. Frames of one trajectory are not independent, so each trajectory's mean "
           "difference counts as one sample, and ± is the 95% CI over trajectories. An interval that excludes 0 "
-          "is a difference these test trajectories show; the per-frame intervals of Table II are narrower "
+          "is a difference these trajectories show; the per-frame intervals of Table II are narrower "
           "than the data supports.\n"]
     return md, out
 
