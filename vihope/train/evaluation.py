@@ -26,6 +26,8 @@ OCCLUSION_EDGES = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 DEFAULT_TACTILE_SWEEP = (0, 10, 20, 40, 80)
 _POSE_METRICS = (("position_cm", "Position Error (cm)"), ("angular_deg", "Angular Error (deg)"),
                  ("angular_sym_deg", "Angular-S (deg)"), ("add_cm", "ADD (cm)"), ("add_s_cm", "ADD-S (cm)"))
+_PAIRED_METRICS = (("position_cm", "Δ Position (cm)"), ("angular_sym_deg", "Δ Angular-S (deg)"),
+                   ("add_s_cm", "Δ ADD-S (cm)"))
 _NAMES = {"vihope": "ViHOPE", "vita": "ViTa-style", "densefusion": "DenseFusion-style",
           "voxel_cnn": "Watkins-Valls-style", "no_shape_completion": "No-Shape-Completion",
           "no_vis_gan": "No-Vis-GAN", "no_vis_mlp": "No-Vis-MLP", "no_tactile": "No-Tactile",
@@ -51,8 +53,9 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
 
     Returns:
         dict with ``name``, ``shape_name``, ``config`` (ModelConfig), ``object_names``, ``samples``
-        (per-sample arrays: object_id, occlusion, tactile_count, traj_seed, frame_index, metrics) and ``tactile_sweep``
-        ({k: per-sample pose metrics with at most k tactile points}) for models that use tactile.
+        (per-sample arrays: object_id, occlusion, tactile_count, traj_seed, frame_index, metrics) and
+        ``tactile_sweep`` ({k: per-sample pose metrics with at most k tactile points}) for models that
+        use tactile.
     """
     model, config, _, _ = load_model(path)
     kw = dict(objects=objects, use_depth=config.use_depth, use_tactile=config.use_tactile, voxel=config.voxel)
@@ -143,10 +146,6 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
     return text
 
 
-_PAIRED_METRICS = (("position_cm", "Δ Position (cm)"), ("angular_sym_deg", "Δ Angular-S (deg)"),
-                   ("add_s_cm", "Δ ADD-S (cm)"))
-
-
 def _with_unique_names(results: Sequence[dict]) -> list[dict]:
     """Copies of ``results`` whose repeated ``name`` / ``shape_name`` carry ``(folder/file)`` of the
     checkpoint, then ``#k`` if still repeated, so no table row or plotted series is merged."""
@@ -184,11 +183,10 @@ def _paired_section(pose: Sequence[dict]) -> tuple[list[str], dict]:
                          dtype=np.int64).reshape(-1, 2)
         ia, ib = pairs[:, 0], pairs[:, 1]
         groups = s["object_id"][ib].astype(np.int64) * (1 << 32) + s["traj_seed"][ib]
-        entry, cells = {"frames": int(ib.size)}, []
+        entry, cells = {"frames": int(ib.size), "trajectories": int(np.unique(groups).size)}, []
         for m, _ in _PAIRED_METRICS:
-            mean, half, n_traj = paired_difference_ci95(ref["samples"][m][ia], s[m][ib], groups)
+            mean, half, _ = paired_difference_ci95(ref["samples"][m][ia], s[m][ib], groups)
             entry[m] = {"mean": mean, "ci95": half}
-            entry["trajectories"] = n_traj
             cells.append(f"{mean:+.3f} ± {half:.3f}")
         out[r["name"]] = entry
         rows.append([r["name"], str(entry["frames"]), str(entry["trajectories"])] + cells)
