@@ -41,8 +41,10 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     if q.shape[-1] != 4:
         raise ValueError(f"quaternion must have last dimension 4 (w, x, y, z), got shape {q.shape}")
     n = np.linalg.norm(q, axis=-1, keepdims=True)
-    ok = (n.item() >= 1e-12 and math.isfinite(n.item())) if n.size == 1 else \
-        not (np.any(n < 1e-12) or not np.all(np.isfinite(n)))
+    if n.size == 1:     # one quaternion: Python floats, without np.all's overhead
+        ok = n.item() >= 1e-12 and math.isfinite(n.item())
+    else:
+        ok = bool(np.all(n >= 1e-12) and np.all(np.isfinite(n)))
     if not ok:
         raise ValueError("quaternion has zero or non-finite norm; expected a unit (w, x, y, z) quaternion")
     return q / n

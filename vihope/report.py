@@ -20,8 +20,8 @@ from matplotlib.figure import Figure
 
 from vihope.metrics import mean_ci95
 
-__all__ = ["format_mean_ci", "markdown_table", "binned_stats", "plot_binned", "plot_series", "write_json",
-           "to_jsonable"]
+__all__ = ["format_mean_ci", "format_difference", "markdown_table", "binned_stats", "plot_binned", "plot_series",
+           "write_json", "to_jsonable"]
 
 
 def _fmt(value: float, digits: int) -> str:
@@ -41,6 +41,11 @@ def format_mean_ci(values: Sequence[float] | np.ndarray, scale: float = 1.0, dig
         return "n/a"
     mean, half = mean_ci95(v * scale)
     return f"{_fmt(mean, digits)} ± {_fmt(half, digits)}"
+
+
+def format_difference(mean: float, half_width: float, digits: int = 3) -> str:
+    """``"+1.234 ± 0.567"``: a paired difference (always signed) and its 95 % half-width."""
+    return f"{mean:+.{digits}f} ± {half_width:.{digits}f}"
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:

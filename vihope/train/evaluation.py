@@ -17,7 +17,7 @@ from vihope.checkpoint import load_model
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import mean_ci95, paired_difference_ci95
 from vihope.models import ModelConfig
-from vihope.report import binned_stats, format_mean_ci, markdown_table, plot_binned, write_json
+from vihope.report import binned_stats, format_difference, format_mean_ci, markdown_table, plot_binned, write_json
 from vihope.train.validate import predict_dataset, score_predictions
 
 __all__ = ["display_name", "evaluate_checkpoint", "build_report", "OCCLUSION_EDGES", "DEFAULT_TACTILE_SWEEP"]
@@ -187,7 +187,7 @@ def _paired_section(pose: Sequence[dict]) -> tuple[list[str], dict]:
         for m, _ in _PAIRED_METRICS:
             mean, half, _ = paired_difference_ci95(ref["samples"][m][ia], s[m][ib], groups)
             entry[m] = {"mean": mean, "ci95": half}
-            cells.append(f"{mean:+.3f} ± {half:.3f}")
+            cells.append(format_difference(mean, half))
         out[r["name"]] = entry
         rows.append([r["name"], str(entry["frames"]), str(entry["trajectories"])] + cells)
     md = [f"## Paired against {ref['name']} (by trajectory)\n",

@@ -122,10 +122,10 @@ def filter_effect(raw: list[FrameErrors], filtered: list[FrameErrors]) -> dict[s
                          f"trajectories, got {len(raw)} raw and {len(filtered)} filtered trajectories")
     groups = np.concatenate([np.full(len(e.valid), i) for i, e in enumerate(raw)])
     r, f = FrameErrors.concat(raw), FrameErrors.concat(filtered)
-    out: dict[str, Any] = {}
+    # a trajectory counts when a frame of it is valid in both (invalid frames carry NaN errors)
+    out: dict[str, Any] = {"trajectories": int(np.unique(groups[r.valid & f.valid]).size)}
     for key, scale in (("position", 100.0), ("angular_sym", 1.0), ("add_s", 100.0)):
-        mean, half, out["trajectories"] = paired_difference_ci95(getattr(r, key) * scale, getattr(f, key) * scale,
-                                                                 groups)
+        mean, half, _ = paired_difference_ci95(getattr(r, key) * scale, getattr(f, key) * scale, groups)
         out[key] = {"mean": mean, "ci95": half}
     return out
 

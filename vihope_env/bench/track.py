@@ -19,7 +19,7 @@ import numpy as np
 
 from vihope.filter import PoseFilterConfig, load_filter_config
 from vihope.metrics import mean_ci95
-from vihope.report import binned_stats, markdown_table, plot_binned, plot_series, write_json
+from vihope.report import binned_stats, format_difference, markdown_table, plot_binned, plot_series, write_json
 from vihope_env.bench.rollout import record_trajectories
 from vihope_env.bench.scoring import (FrameErrors, filter_effect, frame_errors, make_method, raw_estimates,
                                       run_on_trajectory, subsample_tactile)
@@ -158,11 +158,6 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     write_json(out / "results.json", results)
     (out / "report.md").write_text(render_report(results, suite))
     return results
-
-
-def _signed(stat: dict) -> str:
-    """``+1.234 ± 0.567`` of a ``{"mean", "ci95"}`` difference."""
-    return f"{stat['mean']:+.3f} ± {stat['ci95']:.3f}"
 
 
 def _sweep_indices(trajs, per_object: int) -> list[int]:
@@ -309,7 +304,8 @@ def render_report(results: dict[str, Any], suite) -> str:
               markdown_table(["Method", "Flips raw", "Flips filtered", "Reduction", "Angular others raw",
                               "Angular others filtered"], rows), ""]
     rows = [[name, str(e["filter_effect"]["trajectories"])]
-            + [_signed(e["filter_effect"][k]) for k in ("position", "angular_sym", "add_s")]
+            + [format_difference(e["filter_effect"][k]["mean"], e["filter_effect"][k]["ci95"])
+               for k in ("position", "angular_sym", "add_s")]
             for name, e in results["methods"].items()]
     lines += ["## Filter effect (paired by trajectory)", "", "Filtered minus raw error on the same frames "
               "(negative: the filter helps); ± is the 95% interval over trajectories, each trajectory's mean "
