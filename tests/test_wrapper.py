@@ -113,9 +113,10 @@ def test_icp_tracker_plugs_in():
     env.close()
 
 
-def test_vector_env_and_sb3_ppo_smoke():
+def test_vector_env_and_sb3_ppo_smoke(tmp_path):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
 
     def make():
         return ViHOPEObservation(gym.make("ViHOPE-InHand-v0", object_name="gelatin_box", image_size=(32, 32),
@@ -129,6 +130,7 @@ def test_vector_env_and_sb3_ppo_smoke():
     from gymnasium.wrappers import FilterObservation
     env = FilterObservation(make(), ["pose_estimate", "pose_valid", "tactile_pressure"])
     model = PPO("MultiInputPolicy", env, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    model.set_logger(configure(str(tmp_path / "sb3"), []))     # SB3's default makes a folder in /tmp per run
     model.learn(total_timesteps=32)
     action, _ = model.predict(env.observation_space.sample(), deterministic=True)
     assert env.action_space.contains(action)
