@@ -9,7 +9,7 @@ import torch
 from vihope.checkpoint import CHECKPOINT_FORMAT_VERSION, load_checkpoint, model_payload, save_checkpoint
 from vihope.cli.eval import main as eval_main
 from vihope.data.synthetic import make_synthetic_dataset, render_frame, synthetic_objects
-from vihope.estimator import ViHOPE, load_estimator, measure_latency
+from vihope.estimator import ViHOPE, load_estimator, measure_latency, resolve_checkpoint, shipped_checkpoints
 from vihope.frame import VisuoTactileFrame
 from vihope.models import ModelConfig, build_model
 from vihope.preprocess import PreprocessConfig
@@ -128,6 +128,23 @@ def test_default_checkpoint_resolves_or_names_the_path():
         assert "checkpoints/vihope_default.pt" in str(e)
     else:
         assert est.predicts_pose
+
+
+def test_shipped_checkpoints_load_by_name(monkeypatch, tmp_path):
+    names = shipped_checkpoints()
+    assert {"vihope_default", "no_vis_gan", "densefusion", "vita"} <= set(names)
+    est = ViHOPE.from_checkpoint("no_vis_gan")
+    assert est.model_config.no_vis_gan and est.predicts_pose
+    assert resolve_checkpoint("vihope_default") == resolve_checkpoint(None)
+    with pytest.raises(FileNotFoundError, match="'no_such_model'.*shipped: .*no_vis_gan"):
+        ViHOPE.from_checkpoint("no_such_model")
+    from vihope.train.evaluation import evaluate_checkpoint
+    with pytest.raises(FileNotFoundError, match="shipped: "):      # vihope-eval --checkpoint takes names too
+        evaluate_checkpoint("no_such_model", tmp_path)
+    monkeypatch.chdir(tmp_path)        # a file in the working folder wins over a shipped name
+    (tmp_path / "no_vis_gan").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a ViHOPE checkpoint|truncated|corrupted"):
+        ViHOPE.from_checkpoint("no_vis_gan")
 
 
 def test_shape_only_model_gives_invalid_pose_with_voxels(tmp_path):

@@ -26,8 +26,10 @@ from torch import nn
 from vihope.data.shards import write_atomic
 from vihope.models import ModelConfig, build_model
 from vihope.preprocess import PreprocessConfig
+from vihope.resources import resource_path
 
-__all__ = ["CHECKPOINT_FORMAT_VERSION", "save_checkpoint", "load_checkpoint", "model_payload", "load_model"]
+__all__ = ["CHECKPOINT_FORMAT_VERSION", "DEFAULT_CHECKPOINT", "save_checkpoint", "load_checkpoint", "model_payload",
+           "load_model", "resolve_checkpoint", "shipped_checkpoints"]
 
 CHECKPOINT_FORMAT_VERSION = 1
 _MAGIC = b"VIHOPE-CHECKPOINT\n"
@@ -103,3 +105,32 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu"
         raise ValueError(f"checkpoint {path}: weights do not fit the model its config describes ({e})") from e
     model.to(device).eval()
     return model, config, PreprocessConfig.from_dict(payload["preprocess_config"]), dict(payload.get("metadata", {}))
+
+
+#: The shipped checkpoint, relative to ``assets/``.
+DEFAULT_CHECKPOINT = "checkpoints/vihope_default.pt"
+
+
+def shipped_checkpoints() -> list[str]:
+    """Names of the checkpoints shipped under ``assets/checkpoints`` (``vihope_default``, ``no_vis_gan``, ...)."""
+    return sorted(p.stem for p in resource_path("assets", "checkpoints").glob("*.pt"))
+
+
+def resolve_checkpoint(path: str | os.PathLike | None) -> str | os.PathLike:
+    """The file to load for ``path``: None = the shipped default; an existing file as given; a bare
+    name without suffix or folder (``"no_vis_gan"``) = that shipped checkpoint.
+
+    Raises:
+        FileNotFoundError: a bare name that is neither a file nor shipped (the message lists the
+            shipped names). Other paths are passed on, and :func:`load_model` reports them.
+    """
+    if path is None:
+        return resource_path("assets", DEFAULT_CHECKPOINT)
+    text = os.fspath(path)
+    if os.path.exists(text) or os.path.dirname(text) or os.path.splitext(text)[1]:
+        return path
+    names = shipped_checkpoints()
+    if text not in names:
+        raise FileNotFoundError(f"checkpoint {text!r} is neither a file nor a shipped checkpoint; "
+                                f"shipped: {', '.join(names)} (or give a path to a .pt file)")
+    return resource_path("assets", f"checkpoints/{text}.pt")

@@ -6,6 +6,7 @@ which network to build), so benchmarks load any checkpoint with :func:`load_esti
 Example::
 
     est = ViHOPE.from_checkpoint()            # the shipped assets/checkpoints/vihope_default.pt
+    alt = ViHOPE.from_checkpoint("no_vis_gan")  # another shipped checkpoint, by name
     out = est.estimate(frame)                 # PoseEstimate: position (m), canonical wxyz, voxels, latent
     if not out.valid:
         print(out.reason)                     # e.g. too few partial-cloud points
@@ -21,19 +22,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from vihope.checkpoint import load_model
+from vihope.checkpoint import DEFAULT_CHECKPOINT, load_model, resolve_checkpoint, shipped_checkpoints
 from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.models import ModelConfig
 from vihope.models.fusion import fuse_batchnorm
 from vihope.models.inputs import MIN_POINTS
 from vihope.preprocess import PreprocessConfig, preprocess_frame
-from vihope.resources import resource_path
 from vihope.symmetry import Symmetry
 
-__all__ = ["ViHOPE", "load_estimator", "measure_latency", "DEFAULT_CHECKPOINT"]
+__all__ = ["ViHOPE", "load_estimator", "measure_latency", "resolve_checkpoint", "shipped_checkpoints",
+           "DEFAULT_CHECKPOINT"]
 
-#: The shipped checkpoint, relative to ``assets/``.
-DEFAULT_CHECKPOINT = "checkpoints/vihope_default.pt"
 
 _BATCH_KEYS = ("rgb_crop", "depth_points", "depth_count", "tactile_points", "tactile_count", "crop_box")
 
@@ -71,15 +70,15 @@ class ViHOPE:
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
                         num_threads: int | None = None, decode_voxels: bool = True) -> "ViHOPE":
-        """Load a checkpoint; ``None`` = the shipped ``assets/checkpoints/vihope_default.pt``.
+        """Load a checkpoint: ``None`` = the shipped ``assets/checkpoints/vihope_default.pt`` (the
+        paper's model); a shipped name such as ``"no_vis_gan"`` or ``"densefusion"``
+        (:func:`shipped_checkpoints`); or a path to a file ``vihope-train`` wrote.
 
         Raises:
             FileNotFoundError: the file (or the shipped checkpoint) does not exist.
             ValueError: not a checkpoint, another format version, truncated or corrupted.
         """
-        if path is None:
-            path = resource_path("assets", DEFAULT_CHECKPOINT)
-        model, mc, pc, meta = load_model(path, device)
+        model, mc, pc, meta = load_model(resolve_checkpoint(path), device)
         return cls(model, mc, pc, meta, device, num_threads, decode_voxels)
 
     # ------------------------------------------------------------ info

@@ -27,7 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="dataset folder")
     p.add_argument("--split", default="test", choices=SPLITS)
-    p.add_argument("--checkpoint", nargs="+", required=True, help="one or more checkpoint files (model.pt)")
+    p.add_argument("--checkpoint", nargs="+", required=True,
+                   help="one or more checkpoint files (model.pt) or shipped names (vihope_default, no_vis_gan, ...)")
     p.add_argument("--out", required=True, help="output folder for report.md, results.json, PNGs")
     p.add_argument("--objects", default=None, help="comma-separated objects to evaluate on (held-out split)")
     p.add_argument("--max-samples", type=int, default=None, help="evaluate only the first N samples")

@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from vihope.checkpoint import load_model
+from vihope.checkpoint import load_model, resolve_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import mean_ci95, paired_difference_ci95
 from vihope.models import ModelConfig
@@ -57,6 +57,7 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
         ``tactile_sweep`` ({k: per-sample pose metrics with at most k tactile points}) for models that
         use tactile.
     """
+    path = resolve_checkpoint(path)           # a shipped name ("no_vis_gan") or a file
     model, config, _, _ = load_model(path)
     kw = dict(objects=objects, use_depth=config.use_depth, use_tactile=config.use_tactile, voxel=config.voxel)
     ds = VisuoTactileDataset(data_root, split, compute_targets=config.predicts_shape, **kw)
