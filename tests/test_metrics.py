@@ -207,3 +207,22 @@ def test_paired_difference_counts_each_group_once():
     assert np.isnan(paired_difference_ci95(np.array([np.nan]), np.array([1.0]), np.array([0]))[0])
     with pytest.raises(ValueError, match="same length"):
         paired_difference_ci95(a, b[:3], np.zeros(5))
+
+
+def test_clustered_mean_ci95_counts_trajectories_not_frames():
+    from vihope.metrics import clustered_mean_ci95
+    x = np.array([1.0, 4.0, 2.0, 7.0, 3.0])
+    m, h, n = clustered_mean_ci95(x, np.arange(5))          # one value per group: the per-frame interval
+    assert n == 5 and (m, h) == pytest.approx(mean_ci95(x))
+    values = np.array([1.0, 2.0, 6.0])                      # 3 trajectories of 20 identical frames each
+    m, h, n = clustered_mean_ci95(np.repeat(values, 20), np.repeat([7, 3, 5], 20))
+    assert n == 3 and (m, h) == pytest.approx(mean_ci95(values))
+    assert h > mean_ci95(np.repeat(values, 20))[1] * 3      # the per-frame interval would be far narrower
+    # hand-computed: groups {0: [0, 2], 1: [4]}, mean 2, residual sums -2, 2 -> se = sqrt(2 * 8) / 3
+    m, h, n = clustered_mean_ci95(np.array([0.0, 2.0, 4.0]), np.array([0, 0, 1]))
+    assert (m, n) == (pytest.approx(2.0), 2) and h == pytest.approx(12.7062 * 4.0 / 3.0, rel=1e-4)
+    m, h, n = clustered_mean_ci95(np.array([1.0, 3.0]), np.array([0, 0]))
+    assert m == 2.0 and math.isnan(h) and n == 1
+    assert all(math.isnan(v) for v in clustered_mean_ci95(np.array([]), np.array([]))[:2])
+    with pytest.raises(ValueError, match="same length"):
+        clustered_mean_ci95(x, np.zeros(3))

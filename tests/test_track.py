@@ -242,3 +242,21 @@ def test_filter_effect_pairs_frames_and_counts_trajectories_once():
     assert e["position"]["mean"] == pytest.approx(0.0)
     with pytest.raises(ValueError, match="same frames"):
         filter_effect(raw, flt[:1])
+
+
+def test_tracking_summary_intervals_are_over_trajectories():
+    import numpy as np
+
+    from vihope.metrics import mean_ci95
+    from vihope_env.bench.scoring import FrameErrors
+    from vihope_env.bench.track import _summary_of
+
+    def errs(ang, n=20):
+        v = np.full(n, float(ang))
+        return FrameErrors(v / 1000, v, v, v / 1000, v / 1000, np.ones(n, bool), np.ones(n))
+
+    s = _summary_of([errs(10), errs(20), errs(60)])      # 3 trajectories, 20 identical frames each
+    assert s["trajectories"] == 3 and s["frames"] == 60
+    assert (s["angular_sym"]["mean"], s["angular_sym"]["ci95"]) == pytest.approx(mean_ci95([10.0, 20.0, 60.0]))
+    assert s["position"]["ci95"] == pytest.approx(mean_ci95([1.0, 2.0, 6.0])[1])          # cm
+    assert s["angular_sym"]["ci95"] > 3 * mean_ci95(np.repeat([10.0, 20.0, 60.0], 20))[1]

@@ -40,6 +40,7 @@ __all__ = [
     "voxel_chamfer",
     "fscore",
     "mean_ci95",
+    "clustered_mean_ci95",
     "paired_difference_ci95",
     "flip_rate",
 ]
@@ -252,6 +253,40 @@ def mean_ci95(x: np.ndarray) -> tuple[float, float]:
         return mean, math.nan
     q = float(student_t.ppf(0.975, df=n - 1)) if n < 30 else 1.96
     return mean, q * float(np.std(v, ddof=1)) / math.sqrt(n)
+
+
+def clustered_mean_ci95(x: np.ndarray, groups: np.ndarray) -> tuple[float, float, int]:
+    """Mean of all values ``x`` with a 95 % CI that treats each group (trajectory) as one sample.
+
+    Frames of one trajectory are strongly correlated, so the per-frame interval of :func:`mean_ci95`
+    is too narrow. The mean is the plain mean of every value; its standard error is the
+    cluster-robust one, ``sqrt(G / (G - 1) * sum_g (sum_{i in g} (x_i - mean))^2) / N`` over ``G``
+    groups, and the quantile is Student-t's with ``G - 1`` degrees of freedom (1.96 from 30 groups),
+    as in :func:`mean_ci95`. One value per group gives exactly :func:`mean_ci95`; groups of equal
+    size and constant value give :func:`mean_ci95` of the group values.
+
+    Args:
+        x: ``(N,)`` values (non-finite values give a NaN result: filter them first).
+        groups: ``(N,)`` label of each value's group.
+    Returns:
+        ``(mean, 95 % half-width, number of groups)``; no values: ``(nan, nan, 0)``; one group: the
+        half-width is nan.
+    """
+    v = np.asarray(x, dtype=np.float64).ravel()
+    g = np.asarray(groups).ravel()
+    if v.shape != g.shape:
+        raise ValueError(f"x and groups must have the same length, got {v.shape} and {g.shape}")
+    if v.size == 0:
+        return math.nan, math.nan, 0
+    mean = float(np.mean(v))
+    _, inverse = np.unique(g, return_inverse=True)
+    n_groups = int(inverse.max()) + 1
+    if n_groups == 1:
+        return mean, math.nan, 1
+    sums = np.bincount(inverse, weights=v - mean, minlength=n_groups)
+    se = math.sqrt(n_groups / (n_groups - 1) * float(np.sum(sums ** 2))) / v.size
+    q = float(student_t.ppf(0.975, df=n_groups - 1)) if n_groups < 30 else 1.96
+    return mean, q * se, n_groups
 
 
 def paired_difference_ci95(a: np.ndarray, b: np.ndarray, groups: np.ndarray) -> tuple[float, float, int]:

@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from vihope.metrics import mean_ci95
+from vihope.metrics import clustered_mean_ci95, mean_ci95
 
 __all__ = ["format_mean_ci", "format_difference", "markdown_table", "binned_stats", "plot_binned", "plot_series",
            "write_json", "to_jsonable"]
@@ -28,18 +28,24 @@ def _fmt(value: float, digits: int) -> str:
     return "n/a" if not math.isfinite(value) else f"{value:.{digits}f}"
 
 
-def format_mean_ci(values: Sequence[float] | np.ndarray, scale: float = 1.0, digits: int = 3) -> str:
-    """``"mean ± half-width"`` of the 95 % CI (:func:`vihope.metrics.mean_ci95`) of ``values * scale``.
+def format_mean_ci(values: Sequence[float] | np.ndarray, scale: float = 1.0, digits: int = 3,
+                   groups: Sequence | np.ndarray | None = None) -> str:
+    """``"mean ± half-width"`` of the 95 % CI of ``values * scale``.
 
-    Example: ``format_mean_ci([0.0019, 0.0020], scale=100)`` gives cm. No values give ``"n/a"``; one
-    value gives ``"0.194 ± n/a"``.
+    ``groups`` (one label per value, e.g. its trajectory) gives the interval over groups
+    (:func:`vihope.metrics.clustered_mean_ci95`); without it the values count as independent
+    (:func:`vihope.metrics.mean_ci95`). Example: ``format_mean_ci([0.0019, 0.0020], scale=100)``
+    gives cm. No values give ``"n/a"``; one value (or one group) gives ``"0.194 ± n/a"``.
     """
     if not isinstance(digits, int) or digits < 0:
         raise ValueError(f"digits must be an integer >= 0, got {digits!r}")
     v = np.asarray(values, dtype=np.float64).ravel()
     if v.size == 0:
         return "n/a"
-    mean, half = mean_ci95(v * scale)
+    if groups is None:
+        mean, half = mean_ci95(v * scale)
+    else:
+        mean, half, _ = clustered_mean_ci95(v * scale, np.asarray(groups).ravel())
     return f"{_fmt(mean, digits)} ± {_fmt(half, digits)}"
 
 

@@ -26,6 +26,8 @@ OCCLUSION_EDGES = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 DEFAULT_TACTILE_SWEEP = (0, 10, 20, 40, 80)
 _POSE_METRICS = (("position_cm", "Position Error (cm)"), ("angular_deg", "Angular Error (deg)"),
                  ("angular_sym_deg", "Angular-S (deg)"), ("add_cm", "ADD (cm)"), ("add_s_cm", "ADD-S (cm)"))
+_CI_NOTE = ("± is the 95% CI over trajectories (frames of one trajectory are not independent: "
+            "`vihope.metrics.clustered_mean_ci95`); the plots' bars are per frame.")
 _PAIRED_METRICS = (("position_cm", "Δ Position (cm)"), ("angular_sym_deg", "Δ Angular-S (deg)"),
                    ("add_s_cm", "Δ ADD-S (cm)"))
 _NAMES = {"vihope": "ViHOPE", "vita": "ViTa-style", "densefusion": "DenseFusion-style",
@@ -98,22 +100,26 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
     out.mkdir(parents=True, exist_ok=True)
     md = [f"# ViHOPE evaluation ({split} split)\n"]
     summary: dict = {"split": split, "methods": []}
-    shape_rows = [[r["shape_name"], format_mean_ci(r["samples"]["iou"]), _finite_ci(r["samples"]["cd"])]
+    shape_rows = [[r["shape_name"], format_mean_ci(r["samples"]["iou"], groups=_trajectories(r["samples"])),
+                   _finite_ci(r["samples"]["cd"], _trajectories(r["samples"]))]
                   for r in results if "iou" in r["samples"]]
     if shape_rows:
         md += ["## Table I: shape completion\n", markdown_table(["Method", "IoU ↑", "CD ↓"], shape_rows),
                "CD: squared-L2 Chamfer distance between occupied voxel centres in the normalised frame; "
-               "frames whose prediction is empty (CD = inf) are left out of the mean and counted.\n"]
+               "frames whose prediction is empty (CD = inf) are left out of the mean and counted. "
+               f"{_CI_NOTE}\n"]
     pose = [r for r in results if "position_cm" in r["samples"]]
     if pose:
         rows = [[r["name"], "✓", _check(r["config"].use_depth), _check(r["config"].use_tactile)]
-                + [format_mean_ci(r["samples"][k]) if k in r["samples"] else "-" for k, _ in _POSE_METRICS]
+                + [format_mean_ci(r["samples"][k], groups=_trajectories(r["samples"])) if k in r["samples"] else "-"
+                   for k, _ in _POSE_METRICS]
                 for r in pose]
         md += ["## Table II: 6D pose (mean ± 95% CI)\n",
                markdown_table(["Method", "RGB", "point cloud", "tactile"] + [h for _, h in _POSE_METRICS], rows),
                "Angular-S: the angular error after folding the estimate onto its symmetry-equivalent nearest the "
                "truth (a can turned about its axis is not wrong; near-symmetric objects such as the mustard "
-               "bottle keep the plain error, since their appearance tells the poses apart).\n"]
+               "bottle keep the plain error, since their appearance tells the poses apart). "
+               f"{_CI_NOTE}\n"]
         paired_md, summary["paired"] = _paired_section(pose)
         md += paired_md
         md += _per_object(pose)
@@ -137,7 +143,8 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
         for k in ("iou", "cd") + tuple(k for k, _ in _POSE_METRICS):
             if k in s:
                 finite = s[k][np.isfinite(s[k])]
-                entry[k] = {"mean": float(finite.mean()) if finite.size else None, "ci95": _finite_ci(s[k])}
+                entry[k] = {"mean": float(finite.mean()) if finite.size else None,
+                            "ci95": _finite_ci(s[k], _trajectories(s))}
         entry["per_object"] = _per_object_numbers(r)
         entry["tactile_sweep"] = {str(k): {m: float(np.mean(v[m])) for m in v} for k, v in r["tactile_sweep"].items()}
         summary["methods"].append(entry)
@@ -166,6 +173,11 @@ def _with_unique_names(results: Sequence[dict]) -> list[dict]:
     return results
 
 
+def _trajectories(samples: dict) -> np.ndarray:
+    """``(N,)`` int64 label of each sample's trajectory (object and trajectory seed)."""
+    return samples["object_id"].astype(np.int64) * (1 << 32) + samples["traj_seed"].astype(np.int64)
+
+
 def _frame_keys(samples: dict) -> list[tuple[int, int, int]]:
     """``(object_id, traj_seed, frame_index)`` of each sample: the same frame under any model."""
     return list(zip(samples["object_id"].tolist(), samples["traj_seed"].tolist(), samples["frame_index"].tolist()))
@@ -183,7 +195,7 @@ def _paired_section(pose: Sequence[dict]) -> tuple[list[str], dict]:
         pairs = np.array([(ref_index[k], i) for i, k in enumerate(_frame_keys(s)) if k in ref_index],
                          dtype=np.int64).reshape(-1, 2)
         ia, ib = pairs[:, 0], pairs[:, 1]
-        groups = s["object_id"][ib].astype(np.int64) * (1 << 32) + s["traj_seed"][ib]
+        groups = _trajectories(s)[ib]
         entry, cells = {"frames": int(ib.size), "trajectories": int(np.unique(groups).size)}, []
         for m, _ in _PAIRED_METRICS:
             mean, half, _ = paired_difference_ci95(ref["samples"][m][ia], s[m][ib], groups)
@@ -196,8 +208,8 @@ def _paired_section(pose: Sequence[dict]) -> tuple[list[str], dict]:
           f"Each method's error minus {ref['name']}'s on the frames both scored: negative means lower error "
           f"than {ref['name']}. Frames of one trajectory are not independent, so each trajectory's mean "
           "difference counts as one sample, and ± is the 95% CI over trajectories. An interval that excludes 0 "
-          "is a difference these trajectories show; the per-frame intervals of Table II are narrower "
-          "than the data supports.\n"]
+          "is a difference these trajectories show; pairing removes the spread that two methods share, so "
+          "these intervals are narrower than the two rows' own.\n"]
     return md, out
 
 
@@ -288,10 +300,10 @@ def _tactile_section(pose: Sequence[dict], out: Path) -> list[str]:
     return md
 
 
-def _finite_ci(values: np.ndarray) -> str:
+def _finite_ci(values: np.ndarray, groups: np.ndarray) -> str:
     v = np.asarray(values, dtype=np.float64)
     ok = np.isfinite(v)
-    text = format_mean_ci(v[ok])
+    text = format_mean_ci(v[ok], groups=groups[ok])
     return text if ok.all() else f"{text} ({int((~ok).sum())} empty)"
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from vihope.filter import PoseFilterConfig, load_filter_config
-from vihope.metrics import mean_ci95
+from vihope.metrics import clustered_mean_ci95
 from vihope.report import binned_stats, format_difference, markdown_table, plot_binned, plot_series, write_json
 from vihope_env.bench.rollout import record_trajectories
 from vihope_env.bench.scoring import (FrameErrors, filter_effect, frame_errors, make_method, raw_estimates,
@@ -37,13 +37,25 @@ def _model_points(names) -> dict[str, np.ndarray]:
     return {n: object_samples(load_object(n)).model_points for n in names}
 
 
-def _summary(e: FrameErrors) -> dict[str, Any]:
+def _trajectory_labels(errs: list[FrameErrors]) -> np.ndarray:
+    """``(sum T,)`` index of each frame's trajectory in ``errs``, in ``FrameErrors.concat`` order."""
+    return np.concatenate([np.full(len(e.valid), i) for i, e in enumerate(errs)]) if errs else np.zeros(0, int)
+
+
+def _summary_of(errs: list[FrameErrors]) -> dict[str, Any]:
+    """:func:`_summary` of the frames of several trajectories."""
+    return _summary(FrameErrors.concat(errs), _trajectory_labels(errs))
+
+
+def _summary(e: FrameErrors, trajectory: np.ndarray) -> dict[str, Any]:
+    """Means of the valid frames with 95% intervals over trajectories (``trajectory``: (T,) labels)."""
     v = e.valid
     out = {"frames": int(len(v)), "valid_rate": float(v.mean()) if len(v) else float("nan"),
-           "latency_ms_median": float(np.median(e.latency_ms)) if len(v) else float("nan")}
+           "latency_ms_median": float(np.median(e.latency_ms)) if len(v) else float("nan"),
+           "trajectories": int(np.unique(trajectory[v]).size)}
     for key, scale in (("position", 100.0), ("angular", 1.0), ("angular_sym", 1.0), ("add", 100.0),
                        ("add_s", 100.0)):
-        m, ci = mean_ci95(getattr(e, key)[v] * scale)
+        m, ci, _ = clustered_mean_ci95(getattr(e, key)[v] * scale, trajectory[v])
         out[key] = {"mean": m, "ci95": ci}
     # A flip: an error over FLIP_DEG that the object's declared symmetry does not excuse.
     out["flip_rate"] = float(np.mean(e.angular_sym[v] > FLIP_DEG)) if v.any() else float("nan")
@@ -127,11 +139,12 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     for name, errs in per_method_errors.items():
         entry: dict[str, Any] = {}
         for mode in ("raw", "filtered"):
-            e = FrameErrors.concat(errs[mode])
-            s = _summary(e)
-            s["symmetric_objects"] = _summary(e.select(is_sym))
-            s["other_objects"] = _summary(e.select(~is_sym))
-            s["per_object"] = {o: _summary(e.select(obj_of_frame == o)) for o in suite.objects}
+            e, traj = FrameErrors.concat(errs[mode]), _trajectory_labels(errs[mode])
+            s = _summary(e, traj)
+            s["symmetric_objects"] = _summary(e.select(is_sym), traj[is_sym])
+            s["other_objects"] = _summary(e.select(~is_sym), traj[~is_sym])
+            s["per_object"] = {o: _summary(e.select(obj_of_frame == o), traj[obj_of_frame == o])
+                               for o in suite.objects}
             s["vs_occlusion"] = binned_stats(occ, e.angular_sym, list(suite.occlusion_bins))
             s["vs_occlusion_position_cm"] = binned_stats(occ, e.position * 100, list(suite.occlusion_bins))
             s["vs_tactile_contacts"] = binned_stats(ntac, e.angular_sym, list(tac_edges))
@@ -192,7 +205,7 @@ def _budget_sweep(suite, methods, trajs, model_pts, bar) -> dict[str, Any]:
                 sub = dataclasses.replace(t, frames=[subsample_tactile(f, budget, rng) for f in t.frames])
                 errs.append(frame_errors(raw_estimates(est, sub), t.poses, model_pts[t.object_name], t.symmetry))
                 bar.update(1)
-            out[name][str(budget)] = _summary(FrameErrors.concat(errs))
+            out[name][str(budget)] = _summary_of(errs)
     return out
 
 
@@ -204,7 +217,7 @@ def _resolution_sweep(suite, methods, sweep_raw, model_pts, bar) -> dict[str, An
     if len(suite.tactile_resolutions) < 2:
         return {}
     main_res = suite.tactile_resolutions[0]
-    out: dict[str, Any] = {name: {str(main_res): _summary(FrameErrors.concat(sweep_raw[name]))} for name in methods}
+    out: dict[str, Any] = {name: {str(main_res): _summary_of(sweep_raw[name])} for name in methods}
     for r in suite.tactile_resolutions[1:]:
         trajs = record_trajectories(suite, r, bar, per_object=suite.sweep_trajectories)
         for name, est in methods.items():
@@ -212,7 +225,7 @@ def _resolution_sweep(suite, methods, sweep_raw, model_pts, bar) -> dict[str, An
             for t in trajs:
                 errs.append(frame_errors(raw_estimates(est, t), t.poses, model_pts[t.object_name], t.symmetry))
                 bar.update(1)
-            out[name][str(r)] = _summary(FrameErrors.concat(errs))
+            out[name][str(r)] = _summary_of(errs)
         del trajs
     return out
 
@@ -286,7 +299,9 @@ def render_report(results: dict[str, Any], suite) -> str:
                            f"{s['latency_ms_median']:.2f}"])
     lines += ["## Methods", "", "Angular: the paper's plain error. Angular sym.: what is left after the object's "
               "declared symmetry (cans, boxes; not the near-symmetric mustard bottle, wrench, scissors, whose "
-              f"appearance tells the poses apart). Flip: angular sym. error over {FLIP_DEG:.0f} deg.", "",
+              f"appearance tells the poses apart). Flip: angular sym. error over {FLIP_DEG:.0f} deg. ± here and "
+              "below: the 95% interval over trajectories (frames of one trajectory are not independent; "
+              "`vihope.metrics.clustered_mean_ci95`); the plots' bars are per frame.", "",
               markdown_table(header, rows), ""]
     sources = {name: entry["filter_config"]["source"] for name, entry in results["methods"].items()}
     if len(set(sources.values())) > 1:
