@@ -6,10 +6,11 @@
 #    120 x 6,144 samples) + end-to-end stage + refit stage (fresh pose heads on the end-to-end
 #    features, 120 x 6,144 cached samples), cosine learning rates, warm-started from
 #    stage_gan.pt (release 5), then release 7's image stage + cGAN + pose + end-to-end + refit
-#    stages on top of it (release 7), then release 9's long end-to-end + refit stages (the shipped
-#    ViHOPE), and every ablation from the snapshot it shares with the full model (No-Vis-MLP:
-#    the cGAN; the others: the autoencoder), so only the switched part differs, then given the
-#    same training after release 5 as ViHOPE; 3. the baselines.
+#    stages on top of it (release 7), then release 9's long end-to-end + refit stages, then release
+#    12's long cGAN stage + pose + end-to-end + refit stages (the shipped ViHOPE), and every
+#    ablation from the snapshot it shares with the full model (No-Vis-MLP: the cGAN; the others:
+#    the autoencoder), so only the switched part differs, then given the same training after
+#    release 5 as ViHOPE (No-Vis-GAN: and release 12's long cGAN stage); 3. the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
@@ -28,11 +29,17 @@ vihope-train --data "$DATA" --preset default --threads 2 --no-progress --out $R/
              --ae-epochs 0 --image-epochs 40 --gan-epochs 6 --pose-epochs 120 --e2e-epochs 10 --refit-epochs 120 \
              --lr-schedule cosine --init-from $R/vihope_r5/model.pt \
              --init-modules encoder,decoder,generator,discriminator,image_encoder
-# release 9 (the shipped ViHOPE): a long end-to-end stage (60 epochs at lr 2e-4, cosine; release 7 had
-# 10 at 5e-5) from the whole release-7 model, then the refit stage again
-vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_default --image-pose-head \
+# release 9: a long end-to-end stage (60 epochs at lr 2e-4, cosine; release 7 had 10 at 5e-5) from
+# the whole release-7 model, then the refit stage again
+vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r9 --image-pose-head \
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 60 --refit-epochs 120 \
-             --lr-e2e 2e-4 --lr-schedule cosine --init-from $R/vihope_r7/model.pt \
+             --lr-e2e 2e-4 --lr-schedule cosine --init-from $R/vihope_r7/model.pt
+# release 12 (the shipped ViHOPE, session 12): a long cGAN stage (40 epochs) on release 9, then the
+# pose, end-to-end (30 at 2e-4) and refit stages again; the refit snapshot was the better one on validation
+long_gan=(--preset default --threads 1 --no-progress --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 40
+          --pose-epochs 120 --e2e-epochs 30 --refit-epochs 120 --lr-e2e 2e-4 --lr-schedule cosine
+          --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head)
+vihope-train --data "$DATA" "${long_gan[@]}" --out $R/vihope_default --init-from $R/vihope_r9/model.pt \
              --export assets/checkpoints/vihope_default.pt
 # the ablations' release-5 models, each from the snapshot it shares with the full model
 for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do
@@ -59,6 +66,9 @@ for ablation in no_shape_completion no_tactile no_vis_mlp no_vis_gan no_point_cl
 print(min(m, key=lambda e: e["angular_sym_deg"]["mean"])["checkpoint"])' $R/${ablation}_r11/val/results.json)
   cp "$best" assets/checkpoints/$ablation.pt
 done
+# session 12: No-Vis-GAN given release 12's long cGAN stage (the refit snapshot, the better one on validation)
+vihope-train --data "$DATA" "${long_gan[@]}" --ablation no_vis_gan --out $R/no_vis_gan_r12 \
+             --init-from assets/checkpoints/no_vis_gan.pt --export assets/checkpoints/no_vis_gan.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
