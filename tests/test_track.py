@@ -131,7 +131,7 @@ def test_sweeps_batch_learned_methods_and_reuse_the_main_run(tmp_path):
     assert all(set(d) == {"0", "20"} for d in res["tactile_budget_sweep"].values())
     for name, by_res in res["tactile_resolution_sweep"].items():
         assert set(by_res) == {"4", "8"}
-        assert by_res["4"]["angular_sym"] == res["methods"][name]["raw"]["angular_sym"]
+        assert by_res["4"]["angular_sym"] == pytest.approx(res["methods"][name]["raw"]["angular_sym"], nan_ok=True)
     suite = load_suite(str(path))
     traj = record_trajectories(suite, 4)[0]
     est = make_method(suite.methods[0], suite.objects)
@@ -181,7 +181,7 @@ def test_a_method_can_bring_its_own_filter_config(tmp_path):
     path.write_text(text)
     res = run_track(str(path), tmp_path / "report", progress=False)
     shared, mine = res["methods"]["shared"], res["methods"]["own"]
-    assert shared["raw"]["angular_sym"] == mine["raw"]["angular_sym"]
+    assert shared["raw"]["angular_sym"] == pytest.approx(mine["raw"]["angular_sym"], nan_ok=True)
     assert mine["filter_config"]["source"] == str(own) and mine["filter_config"]["gate_deg"] == 180.0
     assert shared["filter_config"]["source"] == "defaults" and shared["filter_config"]["gate_deg"] < 180.0
     assert mine["filtered"]["flip_rate"] > shared["filtered"]["flip_rate"]
@@ -260,3 +260,18 @@ def test_tracking_summary_intervals_are_over_trajectories():
     assert (s["angular_sym"]["mean"], s["angular_sym"]["ci95"]) == pytest.approx(mean_ci95([10.0, 20.0, 60.0]))
     assert s["position"]["ci95"] == pytest.approx(mean_ci95([1.0, 2.0, 6.0])[1])          # cm
     assert s["angular_sym"]["ci95"] > 3 * mean_ci95(np.repeat([10.0, 20.0, 60.0], 20))[1]
+
+
+def test_tracking_summary_reports_no_interval_from_two_trajectories():
+    import numpy as np
+
+    from vihope_env.bench.scoring import FrameErrors
+    from vihope_env.bench.track import _mc, _summary_of
+
+    def errs(ang, n=5):
+        v = np.full(n, float(ang))
+        return FrameErrors(v / 1000, v, v, v / 1000, v / 1000, np.ones(n, bool), np.ones(n))
+
+    s = _summary_of([errs(10), errs(170)])
+    assert s["trajectories"] == 2 and s["angular_sym"]["mean"] == pytest.approx(90.0)
+    assert np.isnan(s["angular_sym"]["ci95"]) and _mc(s["angular_sym"]) == "90.000 ± n/a"

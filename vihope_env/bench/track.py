@@ -28,6 +28,8 @@ from vihope_env.bench.suite import load_suite
 __all__ = ["run_track", "add_track_command", "FLIP_DEG"]
 
 FLIP_DEG = 90.0
+#: Fewest trajectories a reported 95% interval is computed from (fewer: "± n/a").
+MIN_TRAJECTORIES_FOR_CI = 3
 
 
 def _model_points(names) -> dict[str, np.ndarray]:
@@ -55,8 +57,9 @@ def _summary(e: FrameErrors, trajectory: np.ndarray) -> dict[str, Any]:
            "trajectories": int(np.unique(trajectory[v]).size)}
     for key, scale in (("position", 100.0), ("angular", 1.0), ("angular_sym", 1.0), ("add", 100.0),
                        ("add_s", 100.0)):
-        m, ci, _ = clustered_mean_ci95(getattr(e, key)[v] * scale, trajectory[v])
-        out[key] = {"mean": m, "ci95": ci}
+        m, ci, n = clustered_mean_ci95(getattr(e, key)[v] * scale, trajectory[v])
+        # an interval from one or two trajectories (t quantile 12.7 for two) says nothing: not reported
+        out[key] = {"mean": m, "ci95": ci if n >= MIN_TRAJECTORIES_FOR_CI else float("nan")}
     # A flip: an error over FLIP_DEG that the object's declared symmetry does not excuse.
     out["flip_rate"] = float(np.mean(e.angular_sym[v] > FLIP_DEG)) if v.any() else float("nan")
     return out
@@ -301,7 +304,8 @@ def render_report(results: dict[str, Any], suite) -> str:
               "declared symmetry (cans, boxes; not the near-symmetric mustard bottle, wrench, scissors, whose "
               f"appearance tells the poses apart). Flip: angular sym. error over {FLIP_DEG:.0f} deg. ± here and "
               "below: the 95% interval over trajectories (frames of one trajectory are not independent; "
-              "`vihope.metrics.clustered_mean_ci95`); the plots' bars are per frame.", "",
+              "`vihope.metrics.clustered_mean_ci95`; n/a from fewer than "
+              f"{MIN_TRAJECTORIES_FOR_CI}); the plots' bars are per frame.", "",
               markdown_table(header, rows), ""]
     sources = {name: entry["filter_config"]["source"] for name, entry in results["methods"].items()}
     if len(set(sources.values())) > 1:
@@ -372,7 +376,9 @@ def _filter_label(source: str) -> str:
 
 def _mc(d: dict[str, float]) -> str:
     m, ci = d["mean"], d["ci95"]
-    return "n/a" if not np.isfinite(m) else f"{m:.3f} ± {ci:.3f}"
+    if not np.isfinite(m):
+        return "n/a"
+    return f"{m:.3f} ± {ci:.3f}" if np.isfinite(ci) else f"{m:.3f} ± n/a"
 
 
 def add_track_command(sub) -> None:
