@@ -96,12 +96,14 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
     checkpoint's folder and file name.
     """
     results = _with_unique_names(results)
+    for r in results:                  # copies: each sample's trajectory label, computed once per method
+        r["trajectory"] = _trajectories(r["samples"])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     md = [f"# ViHOPE evaluation ({split} split)\n"]
     summary: dict = {"split": split, "methods": []}
-    shape_rows = [[r["shape_name"], format_mean_ci(r["samples"]["iou"], groups=_trajectories(r["samples"])),
-                   _finite_ci(r["samples"]["cd"], _trajectories(r["samples"]))]
+    shape_rows = [[r["shape_name"], format_mean_ci(r["samples"]["iou"], groups=r["trajectory"]),
+                   _finite_ci(r["samples"]["cd"], r["trajectory"])]
                   for r in results if "iou" in r["samples"]]
     if shape_rows:
         md += ["## Table I: shape completion\n", markdown_table(["Method", "IoU ↑", "CD ↓"], shape_rows),
@@ -111,7 +113,7 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
     pose = [r for r in results if "position_cm" in r["samples"]]
     if pose:
         rows = [[r["name"], "✓", _check(r["config"].use_depth), _check(r["config"].use_tactile)]
-                + [format_mean_ci(r["samples"][k], groups=_trajectories(r["samples"])) if k in r["samples"] else "-"
+                + [format_mean_ci(r["samples"][k], groups=r["trajectory"]) if k in r["samples"] else "-"
                    for k, _ in _POSE_METRICS]
                 for r in pose]
         md += ["## Table II: 6D pose (mean ± 95% CI)\n",
@@ -144,7 +146,7 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
             if k in s:
                 finite = s[k][np.isfinite(s[k])]
                 entry[k] = {"mean": float(finite.mean()) if finite.size else None,
-                            "ci95": _finite_ci(s[k], _trajectories(s))}
+                            "ci95": _finite_ci(s[k], r["trajectory"])}
         entry["per_object"] = _per_object_numbers(r)
         entry["tactile_sweep"] = {str(k): {m: float(np.mean(v[m])) for m in v} for k, v in r["tactile_sweep"].items()}
         summary["methods"].append(entry)

@@ -15,8 +15,8 @@ from vihope.metrics import (add, add_s, angular_error_deg, angular_error_sym_deg
                             position_error)
 from vihope.symmetry import Symmetry
 
-__all__ = ["FrameErrors", "run_on_trajectory", "raw_estimates", "frame_errors", "filter_effect", "subsample_tactile",
-           "make_method"]
+__all__ = ["FrameErrors", "trajectory_labels", "run_on_trajectory", "raw_estimates", "frame_errors", "filter_effect",
+           "subsample_tactile", "make_method"]
 
 
 @dataclass
@@ -46,6 +46,11 @@ class FrameErrors:
     def select(self, keep: np.ndarray) -> "FrameErrors":
         """The frames where ``keep`` (T,) is True."""
         return FrameErrors(*(getattr(self, f.name)[keep] for f in dataclasses.fields(FrameErrors)))
+
+
+def trajectory_labels(errs: list[FrameErrors]) -> np.ndarray:
+    """``(sum T,)`` index of each frame's trajectory in ``errs``, in :meth:`FrameErrors.concat` order."""
+    return np.concatenate([np.full(len(e.valid), i) for i, e in enumerate(errs)]) if errs else np.zeros(0, int)
 
 
 def run_on_trajectory(estimator: Any, traj, filter_config: PoseFilterConfig | None
@@ -120,7 +125,7 @@ def filter_effect(raw: list[FrameErrors], filtered: list[FrameErrors]) -> dict[s
     if not raw or len(raw) != len(filtered) or any(len(a.valid) != len(b.valid) for a, b in zip(raw, filtered)):
         raise ValueError("filter_effect needs the raw and filtered errors of the same frames of one or more "
                          f"trajectories, got {len(raw)} raw and {len(filtered)} filtered trajectories")
-    groups = np.concatenate([np.full(len(e.valid), i) for i, e in enumerate(raw)])
+    groups = trajectory_labels(raw)
     r, f = FrameErrors.concat(raw), FrameErrors.concat(filtered)
     # a trajectory counts when a frame of it is valid in both (invalid frames carry NaN errors)
     out: dict[str, Any] = {"trajectories": int(np.unique(groups[r.valid & f.valid]).size)}

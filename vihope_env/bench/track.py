@@ -22,7 +22,7 @@ from vihope.metrics import clustered_mean_ci95
 from vihope.report import binned_stats, format_difference, markdown_table, plot_binned, plot_series, write_json
 from vihope_env.bench.rollout import record_trajectories
 from vihope_env.bench.scoring import (FrameErrors, filter_effect, frame_errors, make_method, raw_estimates,
-                                      run_on_trajectory, subsample_tactile)
+                                      run_on_trajectory, subsample_tactile, trajectory_labels)
 from vihope_env.bench.suite import load_suite
 
 __all__ = ["run_track", "add_track_command", "FLIP_DEG"]
@@ -39,14 +39,9 @@ def _model_points(names) -> dict[str, np.ndarray]:
     return {n: object_samples(load_object(n)).model_points for n in names}
 
 
-def _trajectory_labels(errs: list[FrameErrors]) -> np.ndarray:
-    """``(sum T,)`` index of each frame's trajectory in ``errs``, in ``FrameErrors.concat`` order."""
-    return np.concatenate([np.full(len(e.valid), i) for i, e in enumerate(errs)]) if errs else np.zeros(0, int)
-
-
 def _summary_of(errs: list[FrameErrors]) -> dict[str, Any]:
     """:func:`_summary` of the frames of several trajectories."""
-    return _summary(FrameErrors.concat(errs), _trajectory_labels(errs))
+    return _summary(FrameErrors.concat(errs), trajectory_labels(errs))
 
 
 def _summary(e: FrameErrors, trajectory: np.ndarray) -> dict[str, Any]:
@@ -142,7 +137,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     for name, errs in per_method_errors.items():
         entry: dict[str, Any] = {}
         for mode in ("raw", "filtered"):
-            e, traj = FrameErrors.concat(errs[mode]), _trajectory_labels(errs[mode])
+            e, traj = FrameErrors.concat(errs[mode]), trajectory_labels(errs[mode])
             s = _summary(e, traj)
             s["symmetric_objects"] = _summary(e.select(is_sym), traj[is_sym])
             s["other_objects"] = _summary(e.select(~is_sym), traj[~is_sym])
