@@ -14,7 +14,7 @@ from vihope.data.synthetic import make_synthetic_dataset
 from vihope.models import ModelConfig, build_model
 from vihope.models.pose_heads import MIN_FEATURE_STD
 from vihope.train import TrainConfig, Trainer, plan_stages, preset
-from vihope.train.stages import Stage, configure_stage, train_step
+from vihope.train.stages import Stage, configure_stage, set_stage_lr, train_step
 from vihope.train.feature_cache import head_feature_cache
 
 TINY = TrainConfig(ae_epochs=4, gan_epochs=1, pose_epochs=4, e2e_epochs=1, batch_size=16, samples_per_epoch=96,
@@ -79,6 +79,54 @@ def test_rotation_weight_adds_the_symmetric_rotation_loss(root):
     assert totals[0]["point"] == pytest.approx(totals[1]["point"], rel=1e-5)
     assert totals[0]["loss"] == pytest.approx(TrainConfig().beta * totals[0]["point"], rel=1e-5)
     assert totals[1]["loss"] > totals[0]["loss"] + 1.0
+
+
+def test_e2e_completion_learning_rate_scale(root):
+    ds = VisuoTactileDataset(root, "train")
+    batch = ds.batch(torch.arange(8))
+    model = build_model(ModelConfig(), seed=0)
+    opts = configure_stage(model, Stage("e2e", 1, 2e-4), completion_lr_scale=0.0)
+    rates = sorted(g["lr"] for o in opts.values() for g in o.param_groups)
+    assert rates == [0.0, 0.0, 2e-4]                      # generator and discriminator frozen by lr 0
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    train_step(model, "e2e", batch, opts, ds.library, TrainConfig(batch_size=8), torch.Generator().manual_seed(0))
+    after = model.state_dict()
+    for name in before:
+        if not before[name].is_floating_point() or "running" in name or name.startswith("heads.input_"):
+            continue                                   # buffers: batch-norm statistics, input standardisation
+        changed = not torch.equal(before[name], after[name])
+        assert changed == name.startswith(("heads.", "image_encoder.")), name
+    set_stage_lr(opts, 1e-3)
+    assert sorted(g["lr"] for o in opts.values() for g in o.param_groups) == [0.0, 0.0, 1e-3]
+    # scale 1 (the paper's) keeps one parameter group per optimiser, as before the option existed
+    paper = configure_stage(build_model(ModelConfig(), seed=0), Stage("e2e", 1, 2e-4))
+    assert [len(o.param_groups) for o in paper.values()] == [1, 1]
+    with pytest.raises(ValueError, match="completion_lr_scale"):
+        configure_stage(model, Stage("e2e", 1, 2e-4), completion_lr_scale=-1.0)
+    with pytest.raises(ValueError, match="e2e_completion_lr_scale"):
+        TrainConfig(e2e_completion_lr_scale=-0.5)
+
+
+def test_alpha_e2e_weights_the_reconstruction_of_the_e2e_stage_only(root):
+    ds = VisuoTactileDataset(root, "train")
+    batch = ds.batch(torch.arange(8))
+    logs = {}
+    for alpha_e2e in (0.0, 100.0):
+        for stage in ("gan", "e2e"):
+            model = build_model(ModelConfig(), seed=0)
+            opts = configure_stage(model, Stage(stage, 1, 1e-9))
+            tc = TrainConfig(batch_size=8, alpha_e2e=alpha_e2e)
+            with torch.random.fork_rng():
+                torch.manual_seed(0)                   # the image encoder's dropout draws from torch's global RNG
+                logs[alpha_e2e, stage] = train_step(model, stage, batch, opts, ds.library, tc,
+                                                    torch.Generator().manual_seed(0))
+    gan0, gan100 = logs[0.0, "gan"], logs[100.0, "gan"]
+    assert gan0["loss"] == pytest.approx(gan100["loss"], rel=1e-6)          # the cGAN stage keeps alpha
+    assert gan0["loss"] == pytest.approx(gan0["g_adv"] + TrainConfig().alpha * gan0["jaccard"], rel=1e-5)
+    e0, e100 = logs[0.0, "e2e"], logs[100.0, "e2e"]
+    assert e100["loss"] - e0["loss"] == pytest.approx(100.0 * e0["jaccard"], rel=1e-4)
+    with pytest.raises(ValueError, match="alpha_e2e"):
+        TrainConfig(alpha_e2e=-1.0)
 
 
 def test_stage_snapshots_and_warm_start_of_an_ablation(trained, root, tmp_path):

@@ -61,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
     for stage in ("ae", "image", "gan", "pose", "e2e"):
         p.add_argument(f"--lr-{stage}", type=float, default=None,
                        help=f"Adam learning rate of the {stage} stage (default: the preset's)")
+    p.add_argument("--alpha-e2e", type=float, default=None,
+                   help="Jaccard (reconstruction) weight of the end-to-end stage alone (default: alpha, the paper's 30)")
+    p.add_argument("--e2e-completion-lr-scale", type=float, default=None,
+                   help="the generator's and discriminator's learning rate in the end-to-end stage, as a multiple "
+                        "of --lr-e2e (default 1, the paper's; 0 freezes the completion there)")
     p.add_argument("--lr-schedule", default=None, choices=LR_SCHEDULES,
                    help="per-stage learning-rate schedule (default: the preset's, constant)")
     p.add_argument("--batch-size", type=int, default=None)
@@ -87,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
                                    "seed": args.seed, "rotation_weight": args.rotation_weight,
                                    "roll_deg": args.roll_deg, "roll_copies": args.roll_copies,
                                    "lr_schedule": args.lr_schedule, "lr_ae": args.lr_ae, "lr_gan": args.lr_gan,
-                                   "lr_pose": args.lr_pose, "lr_e2e": args.lr_e2e}.items()
+                                   "lr_pose": args.lr_pose, "lr_e2e": args.lr_e2e, "alpha_e2e": args.alpha_e2e,
+                                   "e2e_completion_lr_scale": args.e2e_completion_lr_scale}.items()
                  if v is not None}
     if args.no_head_standardization:
         overrides["standardize_head_inputs"] = False

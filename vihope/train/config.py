@@ -53,6 +53,11 @@ class TrainConfig:
             frozen features, lr ``lr_pose``; ViHOPE and its ablations only; 0 = off).
         lr_ae, lr_gan, lr_pose, lr_e2e: Adam learning rates of the stages.
         alpha: reconstruction (Jaccard) weight; beta: point-cloud loss weight (loss in metres).
+        alpha_e2e: the Jaccard weight of the ``e2e`` stage alone (None = ``alpha``, the paper's).
+            Not in the paper: there the point-cloud term (beta * ~2 cm = ~100) outweighs the
+            reconstruction term (30 * ~0.4 = ~12) and pulls the completion away from the shape.
+        e2e_completion_lr_scale: in the ``e2e`` stage, the generator's and discriminator's learning
+            rate as a multiple of ``lr_e2e`` (1 = the paper's one learning rate; 0 freezes them).
         rotation_weight: weight of the auxiliary symmetric rotation loss
             (:func:`vihope.losses.symmetric_rotation_loss`) added to the pose loss; 0 = the paper's
             loss alone (the ``paper`` preset). Not in the paper: see the model card for its effect.
@@ -104,6 +109,8 @@ class TrainConfig:
     lr_e2e: float = 5e-5
     lr_image: float = 1e-3
     alpha: float = 30.0
+    alpha_e2e: float | None = None
+    e2e_completion_lr_scale: float = 1.0
     beta: float = 5000.0
     rotation_weight: float = 0.0
     batch_size: int = 32
@@ -130,6 +137,9 @@ class TrainConfig:
         for name in ("lr_ae", "lr_gan", "lr_pose", "lr_e2e", "lr_image"):
             _float_in(name, getattr(self, name), 1e-9, 1.0)
         _float_in("alpha", self.alpha, 0.0, 1e6)
+        if self.alpha_e2e is not None:
+            _float_in("alpha_e2e", self.alpha_e2e, 0.0, 1e6)
+        _float_in("e2e_completion_lr_scale", self.e2e_completion_lr_scale, 0.0, 1e3)
         _float_in("beta", self.beta, 0.0, 1e7)
         _float_in("rotation_weight", self.rotation_weight, 0.0, 1e7)
         _int_in("batch_size", self.batch_size, 2, 4096)

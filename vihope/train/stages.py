@@ -6,7 +6,9 @@ on the crop alone),
 ``gan`` (G + F + FE_I with E/D frozen; LSGAN + alpha * Jaccard), ``pose`` (T^t + T^r with the
 completion frozen; beta * point-cloud loss), ``e2e`` (G + F + FE_I + heads, E/D still frozen;
 LSGAN + alpha * Jaccard + beta * point-cloud loss; every pose loss adds ``rotation_weight`` times the
-symmetric rotation loss when that weight is > 0). No-Shape-Completion has no ``gan`` stage and no
+symmetric rotation loss when that weight is > 0; ``TrainConfig.alpha_e2e`` and
+``e2e_completion_lr_scale`` can give the completion side of ``e2e`` its own Jaccard weight and learning
+rate, not in the paper). No-Shape-Completion has no ``gan`` stage and no
 adversarial terms. Baselines: ``direct`` (ViTa/DenseFusion, everything, beta * point-cloud loss) and
 ``completion`` (voxel CNN, everything, Jaccard).
 """
@@ -27,7 +29,7 @@ from vihope.models import ModelConfig
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import TrainConfig
 
-__all__ = ["Stage", "HEAD_STAGES", "plan_stages", "configure_stage", "train_step", "pose_loss"]
+__all__ = ["Stage", "HEAD_STAGES", "plan_stages", "configure_stage", "set_stage_lr", "train_step", "pose_loss"]
 
 
 #: ViHOPE stages that train the pose heads alone, on frozen inputs.
@@ -85,21 +87,43 @@ def _trainable(model: nn.Module, stage: str) -> tuple[list[nn.Module], list[nn.M
     raise ValueError(f"unknown stage {stage!r}")
 
 
-def configure_stage(model: nn.Module, stage: Stage) -> dict[str, torch.optim.Optimizer]:
+def configure_stage(model: nn.Module, stage: Stage, completion_lr_scale: float = 1.0) -> dict[str, torch.optim.Optimizer]:
     """Freeze everything but the stage's modules (frozen ones in eval mode) and build Adam optimisers.
 
-    Returns ``{"g": ...}`` plus ``"d"`` for adversarial stages.
+    Returns ``{"g": ...}`` plus ``"d"`` for adversarial stages. Each parameter group carries an
+    ``lr_scale`` (its learning rate is ``lr_scale`` times the stage's, see :func:`set_stage_lr`):
+    ``completion_lr_scale`` for the generator and the discriminator in the ``e2e`` stage, 1 otherwise.
     """
+    if not 0.0 <= completion_lr_scale <= 1e3:
+        raise ValueError(f"completion_lr_scale must be in [0, 1000], got {completion_lr_scale!r}")
     g_mods, d_mods = _trainable(model, stage.name)
     model.eval()
     model.requires_grad_(False)
     for m in g_mods + d_mods:
         m.train()
         m.requires_grad_(True)
-    opts = {"g": torch.optim.Adam([p for m in g_mods for p in m.parameters()], lr=stage.lr)}
+    completion = (model.generator,) if stage.name == "e2e" and hasattr(model, "generator") else ()
+
+    def groups(mods: list[nn.Module], scale_of) -> list[dict]:
+        # one group per distinct scale, in module order (one group when every scale is 1)
+        by_scale: dict[float, list[nn.Parameter]] = {}
+        for m in mods:
+            by_scale.setdefault(scale_of(m), []).extend(m.parameters())
+        return [{"params": ps, "lr_scale": sc} for sc, ps in by_scale.items() if ps]
+
+    e2e_scale = completion_lr_scale if stage.name == "e2e" else 1.0
+    opts = {"g": torch.optim.Adam(groups(g_mods, lambda m: e2e_scale if m in completion else 1.0), lr=stage.lr)}
     if d_mods:
-        opts["d"] = torch.optim.Adam([p for m in d_mods for p in m.parameters()], lr=stage.lr)
+        opts["d"] = torch.optim.Adam(groups(d_mods, lambda m: e2e_scale), lr=stage.lr)
+    set_stage_lr(opts, stage.lr)
     return opts
+
+
+def set_stage_lr(opts: dict[str, torch.optim.Optimizer], lr: float) -> None:
+    """Set every parameter group's learning rate to ``lr`` times its ``lr_scale`` (1 if it has none)."""
+    for o in opts.values():
+        for group in o.param_groups:
+            group["lr"] = lr * group.get("lr_scale", 1.0)
 
 
 def pose_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], library: ObjectLibrary,
@@ -193,7 +217,8 @@ def train_step(model: nn.Module, stage: str, batch: dict[str, torch.Tensor], opt
         _step(opts["d"], d_loss)
         g_adv = lsgan_generator_loss(model.discriminator(latent, cond))
         recon = jaccard_loss(torch.sigmoid(model.decoder(latent)), target)
-        total = total + g_adv + tc.alpha * recon
+        alpha = tc.alpha if stage == "gan" or tc.alpha_e2e is None else tc.alpha_e2e
+        total = total + g_adv + alpha * recon
         logs.update(d_loss=d_loss.item(), g_adv=g_adv.item(), jaccard=recon.item())
     if stage == "e2e":
         lp, point = pose_loss(model.pose_outputs(latent, enc), batch, library, tc, generator)

@@ -38,7 +38,7 @@ from vihope.train.feature_cache import (HeadFeatureCache, cached_pose_step, head
                                         validate_cached)
 from vihope.train.head_stats import set_head_input_statistics
 from vihope.train.roll_augment import random_roll_angles, roll_batch
-from vihope.train.stages import HEAD_STAGES, Stage, configure_stage, plan_stages, train_step
+from vihope.train.stages import HEAD_STAGES, Stage, configure_stage, plan_stages, set_stage_lr, train_step
 from vihope.train.validate import validate, validate_image_rotation
 from vihope.train.warm_start import load_initial_weights
 
@@ -274,7 +274,7 @@ class Trainer:
             if stage.name in (*HEAD_STAGES, "direct") and first == 0 and self.train_config.standardize_head_inputs:
                 frozen = stage.name == "refit" and self.train_config.standardize_frozen_features
                 set_head_input_statistics(self.model, self.train_set, all_columns=frozen)
-            opts = configure_stage(self.model, stage)
+            opts = configure_stage(self.model, stage, self.train_config.e2e_completion_lr_scale)
             if opt_states is not None and si == start_stage and first > 0:
                 for k, o in opts.items():
                     o.load_state_dict(opt_states[k])
@@ -286,9 +286,7 @@ class Trainer:
                 t0 = time.perf_counter()
                 global_epoch += 1
                 lr = stage_lr(stage.lr, epoch, stage.epochs, self.train_config.lr_schedule)
-                for o in opts.values():
-                    for group in o.param_groups:
-                        group["lr"] = lr
+                set_stage_lr(opts, lr)
                 logs = self._run_epoch(stage, opts, f"{stage.name} {epoch + 1}/{stage.epochs}",
                                        None if caches is None else caches[0])
                 if caches is not None and caches[1] is not None:
