@@ -188,6 +188,8 @@ def test_eval_cli_writes_tables(tmp_path, capsys):
     assert (tmp_path / "rep" / "occlusion_position.png").stat().st_size > 0
     res = json.loads((tmp_path / "rep" / "results.json").read_text())
     assert res["methods"][0]["name"] == "ViHOPE" and "0" in res["methods"][0]["tactile_sweep"]
+    pos = res["methods"][0]["position_cm"]              # the interval as a number beside its printed form
+    assert pos["ci95_half"] > 0 and pos["ci95"] == f"{pos['mean']:.3f} ± {pos['ci95_half']:.3f}"
     assert "Paired against ViHOPE" in text and 0 < res["paired"]["No-Point-Cloud"]["frames"] <= res["methods"][0]["n"]
     assert eval_main(["--data", str(root), "--out", str(tmp_path / "r2"), "--checkpoint", "nope.pt"]) == 2
 

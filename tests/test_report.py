@@ -7,6 +7,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from vihope.metrics import mean_ci95
+
 from vihope.report import (
     binned_stats,
     format_mean_ci,
@@ -54,6 +56,19 @@ def test_binned_stats_counts_means_and_edges():
         binned_stats(x, y, [1.0, 0.0])
     with pytest.raises(ValueError, match="same number of values"):
         binned_stats(x, y[:2], [0.0, 1.0])
+
+
+def test_binned_stats_counts_each_trajectory_once_with_groups():
+    # two trajectories of 20 near-identical frames each, in one bin: 2 samples, not 40
+    x = np.full(40, 0.5)
+    y = np.concatenate([np.full(20, 10.0), np.full(20, 30.0)]) + np.tile([0.0, 0.01], 20)
+    traj = np.repeat([7, 8], 20)
+    frames, trajectories = binned_stats(x, y, [0.0, 1.0])[0], binned_stats(x, y, [0.0, 1.0], traj)[0]
+    assert trajectories["mean"] == pytest.approx(frames["mean"]) and trajectories["groups"] == 2
+    assert trajectories["ci"] > 20 * frames["ci"]
+    assert trajectories["ci"] == pytest.approx(mean_ci95([10.005, 30.005])[1], rel=1e-6)
+    with pytest.raises(ValueError, match="one label per value"):
+        binned_stats(x, y, [0.0, 1.0], traj[:3])
 
 
 def _read_png(path):

@@ -117,7 +117,7 @@ def test_alpha_e2e_weights_the_reconstruction_of_the_e2e_stage_only(root):
             opts = configure_stage(model, Stage(stage, 1, 1e-9))
             tc = TrainConfig(batch_size=8, alpha_e2e=alpha_e2e)
             with torch.random.fork_rng():
-                torch.manual_seed(0)                   # the image encoder's dropout draws from torch's global RNG
+                torch.manual_seed(0)                   # outside a Trainer, the dropout on f_i draws from the global RNG
                 logs[alpha_e2e, stage] = train_step(model, stage, batch, opts, ds.library, tc,
                                                     torch.Generator().manual_seed(0))
     gan0, gan100 = logs[0.0, "gan"], logs[100.0, "gan"]

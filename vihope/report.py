@@ -74,17 +74,23 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def binned_stats(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray,
-                 edges: Sequence[float] | np.ndarray) -> list[dict]:
+                 edges: Sequence[float] | np.ndarray, groups: Sequence | np.ndarray | None = None) -> list[dict]:
     """Mean and 95 % CI half-width of ``y`` in bins of ``x``.
 
     Bins are ``[edges[i], edges[i+1])``, the last one closed; ``x`` outside ``[edges[0], edges[-1]]`` is
-    left out. Returns one dict per bin: ``lo``, ``hi``, ``n``, ``mean``, ``ci`` (nan where undefined).
+    left out. With ``groups`` (each value's trajectory), a bin's interval counts each trajectory in
+    it once (:func:`vihope.metrics.clustered_mean_ci95`); without, every value counts as independent.
+    Returns one dict per bin: ``lo``, ``hi``, ``n``, ``mean``, ``ci`` (nan where undefined), and with
+    ``groups`` ``groups`` (trajectories in the bin).
     """
     xs = np.asarray(x, dtype=np.float64).ravel()
     ys = np.asarray(y, dtype=np.float64).ravel()
     e = np.asarray(edges, dtype=np.float64).ravel()
     if xs.shape != ys.shape:
         raise ValueError(f"x and y must have the same number of values, got {xs.size} and {ys.size}")
+    g = None if groups is None else np.asarray(groups).ravel()
+    if g is not None and g.shape != xs.shape:
+        raise ValueError(f"groups must give one label per value: {xs.size} values, got {g.size} labels")
     if e.size < 2 or not np.all(np.isfinite(e)) or np.any(np.diff(e) <= 0):
         raise ValueError(f"edges must be >= 2 finite, strictly increasing values, got {e.tolist()}")
     out = []
@@ -92,8 +98,12 @@ def binned_stats(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarra
         lo, hi = float(e[i]), float(e[i + 1])
         last = i == e.size - 2
         sel = (xs >= lo) & ((xs <= hi) if last else (xs < hi))
-        mean, ci = mean_ci95(ys[sel])
-        out.append({"lo": lo, "hi": hi, "n": int(sel.sum()), "mean": mean, "ci": ci})
+        if g is None:
+            mean, ci = mean_ci95(ys[sel])
+            out.append({"lo": lo, "hi": hi, "n": int(sel.sum()), "mean": mean, "ci": ci})
+        else:
+            mean, ci, n_groups = clustered_mean_ci95(ys[sel], g[sel])
+            out.append({"lo": lo, "hi": hi, "n": int(sel.sum()), "mean": mean, "ci": ci, "groups": n_groups})
     return out
 
 

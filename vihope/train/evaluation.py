@@ -15,7 +15,7 @@ import numpy as np
 
 from vihope.checkpoint import load_model, resolve_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.metrics import mean_ci95, paired_difference_ci95
+from vihope.metrics import clustered_mean_ci95, mean_ci95, paired_difference_ci95
 from vihope.models import ModelConfig
 from vihope.report import binned_stats, format_difference, format_mean_ci, markdown_table, plot_binned, write_json
 from vihope.train.validate import predict_dataset, score_predictions
@@ -27,7 +27,7 @@ DEFAULT_TACTILE_SWEEP = (0, 10, 20, 40, 80)
 _POSE_METRICS = (("position_cm", "Position Error (cm)"), ("angular_deg", "Angular Error (deg)"),
                  ("angular_sym_deg", "Angular-S (deg)"), ("add_cm", "ADD (cm)"), ("add_s_cm", "ADD-S (cm)"))
 _CI_NOTE = ("± is the 95% CI over trajectories (frames of one trajectory are not independent: "
-            "`vihope.metrics.clustered_mean_ci95`); the plots' bars are per frame.")
+            "`vihope.metrics.clustered_mean_ci95`); the plots' bars too.")
 _PAIRED_METRICS = (("position_cm", "Δ Position (cm)"), ("angular_sym_deg", "Δ Angular-S (deg)"),
                    ("add_s_cm", "Δ ADD-S (cm)"))
 _NAMES = {"vihope": "ViHOPE", "vita": "ViTa-style", "densefusion": "DenseFusion-style",
@@ -57,7 +57,7 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
         dict with ``name``, ``shape_name``, ``config`` (ModelConfig), ``object_names``, ``samples``
         (per-sample arrays: object_id, occlusion, tactile_count, traj_seed, frame_index, metrics) and
         ``tactile_sweep`` ({k: per-sample pose metrics with at most k tactile points}) for models that
-        use tactile.
+        use tactile, with ``tactile_sweep_trajectory`` ({k: each of those samples' trajectory label}).
     """
     path = resolve_checkpoint(path)           # a shipped name ("no_vis_gan") or a file
     model, config, _, _ = load_model(path)
@@ -70,6 +70,7 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
     symmetries = ds.library.symmetries
     samples.update(score_predictions(pred, model_points, config.voxel.extent, symmetries))
     sweep: dict[int, dict[str, np.ndarray]] = {}
+    sweep_trajectory: dict[int, np.ndarray] = {}
     if config.use_tactile and config.predicts_pose:
         for k in tactile_sweep:
             if k == 0 and not config.use_depth:
@@ -80,8 +81,10 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
                 continue
             pk = predict_dataset(model, dk, batch_size, max_samples)
             sweep[int(k)] = score_predictions(pk, model_points, config.voxel.extent, symmetries)
+            sweep_trajectory[int(k)] = _trajectories(pk)
     return {"name": display_name(config), "shape_name": display_name(config, "shape"), "config": config,
             "object_names": ds.object_names, "samples": samples, "tactile_sweep": sweep,
+            "tactile_sweep_trajectory": sweep_trajectory,
             "n_dropped": ds.n_dropped, "checkpoint": str(path)}
 
 
@@ -127,9 +130,9 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
         md += _per_object(pose)
         _plot_per_object(pose, out / "per_object.png")
         md.append("![per object](per_object.png)\n")
-        series_pos = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["position_cm"], OCCLUSION_EDGES)
+        series_pos = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["position_cm"], OCCLUSION_EDGES, r["trajectory"])
                       for r in pose}
-        series_ang = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["angular_deg"], OCCLUSION_EDGES)
+        series_ang = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["angular_deg"], OCCLUSION_EDGES, r["trajectory"])
                       for r in pose}
         plot_binned(series_pos, "occlusion", "position error (cm)", out / "occlusion_position.png")
         plot_binned(series_ang, "occlusion", "angular error (deg)", out / "occlusion_angular.png")
@@ -145,8 +148,11 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
         for k in ("iou", "cd") + tuple(k for k, _ in _POSE_METRICS):
             if k in s:
                 finite = s[k][np.isfinite(s[k])]
+                ok = np.isfinite(s[k])
+                half = clustered_mean_ci95(s[k][ok], np.asarray(r["trajectory"])[ok])[1] if finite.size else None
                 entry[k] = {"mean": float(finite.mean()) if finite.size else None,
-                            "ci95": _finite_ci(s[k], r["trajectory"])}
+                            "ci95": _finite_ci(s[k], r["trajectory"]),
+                            "ci95_half": None if half is None or not np.isfinite(half) else float(half)}
         entry["per_object"] = _per_object_numbers(r)
         entry["tactile_sweep"] = {str(k): {m: float(np.mean(v[m])) for m in v} for k, v in r["tactile_sweep"].items()}
         summary["methods"].append(entry)
@@ -289,7 +295,7 @@ def _tactile_section(pose: Sequence[dict], out: Path) -> list[str]:
             ks = sorted(r["tactile_sweep"])
             series[r["name"]] = [{"lo": k - 0.5, "hi": k + 0.5, "n": len(r["tactile_sweep"][k][metric]),
                                   "mean": float(np.mean(r["tactile_sweep"][k][metric])),
-                                  "ci": _ci(r["tactile_sweep"][k][metric])} for k in ks]
+                                  "ci": _sweep_ci(r, k, metric)} for k in ks]
         plot_binned(series, "max tactile points", label, out / f"tactile_{metric}.png")
         # budgets differ between models (no 0-point row without depth): one column per budget, "-" where absent
         budgets = sorted({int(b["lo"] + 0.5) for bins in series.values() for b in bins})
@@ -309,6 +315,11 @@ def _finite_ci(values: np.ndarray, groups: np.ndarray) -> str:
     return text if ok.all() else f"{text} ({int((~ok).sum())} empty)"
 
 
-def _ci(values: np.ndarray) -> float:
-    return float(mean_ci95(np.asarray(values))[1])
+def _sweep_ci(result: dict, k: int, metric: str) -> float:
+    """95 % half-width of ``metric`` at tactile budget ``k``, over trajectories where they are known."""
+    values = np.asarray(result["tactile_sweep"][k][metric])
+    groups = result.get("tactile_sweep_trajectory", {}).get(k)
+    if groups is None:
+        return float(mean_ci95(values)[1])
+    return float(clustered_mean_ci95(values, groups)[1])
 

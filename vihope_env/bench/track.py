@@ -143,9 +143,9 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
             s["other_objects"] = _summary(e.select(~is_sym), traj[~is_sym])
             s["per_object"] = {o: _summary(e.select(obj_of_frame == o), traj[obj_of_frame == o])
                                for o in suite.objects}
-            s["vs_occlusion"] = binned_stats(occ, e.angular_sym, list(suite.occlusion_bins))
-            s["vs_occlusion_position_cm"] = binned_stats(occ, e.position * 100, list(suite.occlusion_bins))
-            s["vs_tactile_contacts"] = binned_stats(ntac, e.angular_sym, list(tac_edges))
+            s["vs_occlusion"] = binned_stats(occ, e.angular_sym, list(suite.occlusion_bins), traj)
+            s["vs_occlusion_position_cm"] = binned_stats(occ, e.position * 100, list(suite.occlusion_bins), traj)
+            s["vs_tactile_contacts"] = binned_stats(ntac, e.angular_sym, list(tac_edges), traj)
             entry[mode] = s
             occ_series[f"{name} ({mode})"] = s["vs_occlusion"]
             tac_series[f"{name} ({mode})"] = s["vs_tactile_contacts"]
@@ -300,7 +300,7 @@ def render_report(results: dict[str, Any], suite) -> str:
               f"appearance tells the poses apart). Flip: angular sym. error over {FLIP_DEG:.0f} deg. ± here and "
               "below: the 95% interval over trajectories (frames of one trajectory are not independent; "
               "`vihope.metrics.clustered_mean_ci95`; n/a from fewer than "
-              f"{MIN_TRAJECTORIES_FOR_CI}); the plots' bars are per frame.", "",
+              f"{MIN_TRAJECTORIES_FOR_CI}); the plots' bars too.", "",
               markdown_table(header, rows), ""]
     sources = {name: entry["filter_config"]["source"] for name, entry in results["methods"].items()}
     if len(set(sources.values())) > 1:
