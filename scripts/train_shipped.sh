@@ -34,12 +34,25 @@ vihope-train --data "$DATA" --preset default --threads 2 --no-progress --out $R/
 vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r9 --image-pose-head \
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 60 --refit-epochs 120 \
              --lr-e2e 2e-4 --lr-schedule cosine --init-from $R/vihope_r7/model.pt
-# release 12 (the shipped ViHOPE, session 12): a long cGAN stage (40 epochs) on release 9, then the
+# release 12 (session 12): a long cGAN stage (40 epochs) on release 9, then the
 # pose, end-to-end (30 at 2e-4) and refit stages again; the refit snapshot was the better one on validation
 long_gan=(--preset default --threads 1 --no-progress --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 40
           --pose-epochs 120 --e2e-epochs 30 --refit-epochs 120 --lr-e2e 2e-4 --lr-schedule cosine
           --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head)
-vihope-train --data "$DATA" "${long_gan[@]}" --out $R/vihope_default --init-from $R/vihope_r9/model.pt \
+vihope-train --data "$DATA" "${long_gan[@]}" --out $R/vihope_r12 --init-from $R/vihope_r9/model.pt
+# release 13 (the shipped ViHOPE, session 13): 60 more cGAN epochs at 2e-4 (only this run's pose snapshot
+# is used), then the end-to-end stage with the Jaccard weight 300 (the paper's 30 lets the point-cloud loss
+# undo the completion there), then the refit stage with seeds 0-2; seed 2 was the best on validation
+vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r13_gan --image-pose-head \
+             --ae-epochs 0 --image-epochs 0 --gan-epochs 60 --lr-gan 2e-4 --pose-epochs 120 --e2e-epochs 0 --refit-epochs 0 \
+             --lr-schedule cosine --init-from $R/vihope_r12/stage_gan.pt \
+             --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
+vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r13_e2e --image-pose-head \
+             --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 30 --refit-epochs 120 \
+             --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/vihope_r13_gan/stage_pose.pt
+vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_default --image-pose-head \
+             --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 --refit-epochs 120 \
+             --lr-schedule cosine --init-from $R/vihope_r13_e2e/stage_e2e.pt --seed 2 \
              --export assets/checkpoints/vihope_default.pt
 # the ablations' release-5 models, each from the snapshot it shares with the full model
 for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do

@@ -101,6 +101,12 @@ def test_e2e_completion_learning_rate_scale(root):
     # scale 1 (the paper's) keeps one parameter group per optimiser, as before the option existed
     paper = configure_stage(build_model(ModelConfig(), seed=0), Stage("e2e", 1, 2e-4))
     assert [len(o.param_groups) for o in paper.values()] == [1, 1]
+    old_state = paper["g"].state_dict()                  # a run saved before the option: no lr_scale
+    for group in old_state["param_groups"]:
+        del group["lr_scale"]
+    paper["g"].load_state_dict(old_state)
+    set_stage_lr(paper, 3e-4)
+    assert [g["lr"] for o in paper.values() for g in o.param_groups] == [3e-4, 3e-4]
     with pytest.raises(ValueError, match="completion_lr_scale"):
         configure_stage(model, Stage("e2e", 1, 2e-4), completion_lr_scale=-1.0)
     with pytest.raises(ValueError, match="e2e_completion_lr_scale"):
