@@ -82,6 +82,22 @@ done
 # session 12: No-Vis-GAN given release 12's long cGAN stage (the refit snapshot, the better one on validation)
 vihope-train --data "$DATA" "${long_gan[@]}" --ablation no_vis_gan --out $R/no_vis_gan_r12 \
              --init-from assets/checkpoints/no_vis_gan.pt --export assets/checkpoints/no_vis_gan.pt
+# session 13: No-Tactile and No-Vis-MLP given release 12's long cGAN stage, then release 13's end-to-end stage
+# (--alpha-e2e 300) and the refit; ship whichever snapshot has the lower Angular-S on validation
+for ablation in no_tactile no_vis_mlp; do
+  vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/${ablation}_r13_gan --ablation $ablation \
+               --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 40 --pose-epochs 0 --e2e-epochs 0 \
+               --refit-epochs 0 --lr-schedule cosine --init-from assets/checkpoints/$ablation.pt \
+               --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
+  vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/${ablation}_r13 --ablation $ablation \
+               --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 120 --e2e-epochs 30 \
+               --refit-epochs 120 --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/${ablation}_r13_gan/stage_gan.pt
+  vihope-eval --data "$DATA" --split val --out $R/${ablation}_r13/val --tactile-sweep '' \
+              --checkpoint $R/${ablation}_r13/model.pt $R/${ablation}_r13/stage_e2e.pt
+  best=$(python -c 'import json, sys; m = json.load(open(sys.argv[1]))["methods"]
+print(min(m, key=lambda e: e["angular_sym_deg"]["mean"])["checkpoint"])' $R/${ablation}_r13/val/results.json)
+  cp "$best" assets/checkpoints/$ablation.pt
+done
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
