@@ -130,9 +130,11 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
         md += _per_object(pose)
         _plot_per_object(pose, out / "per_object.png")
         md.append("![per object](per_object.png)\n")
-        series_pos = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["position_cm"], OCCLUSION_EDGES, r["trajectory"])
+        series_pos = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["position_cm"], OCCLUSION_EDGES,
+                                             r["trajectory"])
                       for r in pose}
-        series_ang = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["angular_deg"], OCCLUSION_EDGES, r["trajectory"])
+        series_ang = {r["name"]: binned_stats(r["samples"]["occlusion"], r["samples"]["angular_deg"], OCCLUSION_EDGES,
+                                             r["trajectory"])
                       for r in pose}
         plot_binned(series_pos, "occlusion", "position error (cm)", out / "occlusion_position.png")
         plot_binned(series_ang, "occlusion", "angular error (deg)", out / "occlusion_angular.png")
@@ -147,8 +149,8 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
                  "n": int(len(s["object_id"])), "n_dropped": r["n_dropped"]}
         for k in ("iou", "cd") + tuple(k for k, _ in _POSE_METRICS):
             if k in s:
-                finite = s[k][np.isfinite(s[k])]
                 ok = np.isfinite(s[k])
+                finite = s[k][ok]
                 half = clustered_mean_ci95(s[k][ok], np.asarray(r["trajectory"])[ok])[1] if finite.size else None
                 entry[k] = {"mean": float(finite.mean()) if finite.size else None,
                             "ci95": _finite_ci(s[k], r["trajectory"]),
