@@ -54,6 +54,15 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 --refit-epochs 120 \
              --lr-schedule cosine --init-from $R/vihope_r13_e2e/stage_e2e.pt --seed 2 \
              --export assets/checkpoints/vihope_default.pt
+# ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
+# has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
+ship_best_snapshot() {
+  vihope-eval --data "$DATA" --split val --out "$1/val" --tactile-sweep '' --checkpoint "$1/model.pt" "$1/stage_e2e.pt"
+  local best
+  best=$(python -c 'import json, sys; m = json.load(open(sys.argv[1]))["methods"]
+print(min(m, key=lambda e: e["angular_sym_deg"]["mean"])["checkpoint"])' "$1/val/results.json")
+  cp "$best" "assets/checkpoints/$2.pt"
+}
 # the ablations' release-5 models, each from the snapshot it shares with the full model
 for ablation in no_shape_completion no_tactile no_vis_gan no_point_cloud; do
   vihope-train "${common[@]}" --out $R/$ablation --ablation $ablation --ae-epochs 0 \
@@ -71,13 +80,8 @@ for ablation in no_shape_completion no_tactile no_vis_mlp no_vis_gan no_point_cl
                --ablation $ablation --image-pose-head --ae-epochs 0 --image-epochs 40 --gan-epochs $gan \
                --pose-epochs 120 --e2e-epochs 60 --refit-epochs 120 --lr-e2e 2e-4 --lr-schedule cosine \
                --init-from $R/$ablation/model.pt --init-modules $modules
-  # ship the snapshot after the end-to-end stage or after the refit, whichever has the lower
-  # Angular-S on the whole validation split (the refit is the better one for all but No-Vis-MLP)
-  vihope-eval --data "$DATA" --split val --out $R/${ablation}_r11/val --tactile-sweep '' \
-              --checkpoint $R/${ablation}_r11/model.pt $R/${ablation}_r11/stage_e2e.pt
-  best=$(python -c 'import json, sys; m = json.load(open(sys.argv[1]))["methods"]
-print(min(m, key=lambda e: e["angular_sym_deg"]["mean"])["checkpoint"])' $R/${ablation}_r11/val/results.json)
-  cp "$best" assets/checkpoints/$ablation.pt
+  # (the refit is the better one for all but No-Vis-MLP)
+  ship_best_snapshot $R/${ablation}_r11 $ablation
 done
 # session 12: No-Vis-GAN given release 12's long cGAN stage (the refit snapshot, the better one on validation)
 vihope-train --data "$DATA" "${long_gan[@]}" --ablation no_vis_gan --out $R/no_vis_gan_r12 \
@@ -92,11 +96,7 @@ for ablation in no_tactile no_vis_mlp; do
   vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/${ablation}_r13 --ablation $ablation \
                --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 120 --e2e-epochs 30 \
                --refit-epochs 120 --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/${ablation}_r13_gan/stage_gan.pt
-  vihope-eval --data "$DATA" --split val --out $R/${ablation}_r13/val --tactile-sweep '' \
-              --checkpoint $R/${ablation}_r13/model.pt $R/${ablation}_r13/stage_e2e.pt
-  best=$(python -c 'import json, sys; m = json.load(open(sys.argv[1]))["methods"]
-print(min(m, key=lambda e: e["angular_sym_deg"]["mean"])["checkpoint"])' $R/${ablation}_r13/val/results.json)
-  cp "$best" assets/checkpoints/$ablation.pt
+  ship_best_snapshot $R/${ablation}_r13 $ablation
 done
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt

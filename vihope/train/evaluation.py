@@ -15,7 +15,7 @@ import numpy as np
 
 from vihope.checkpoint import load_model, resolve_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.metrics import clustered_mean_ci95, mean_ci95, paired_difference_ci95
+from vihope.metrics import clustered_mean_ci95, paired_difference_ci95
 from vihope.models import ModelConfig
 from vihope.report import binned_stats, format_difference, format_mean_ci, markdown_table, plot_binned, write_json
 from vihope.train.validate import predict_dataset, score_predictions
@@ -150,11 +150,10 @@ def build_report(results: Sequence[dict], out_dir: str | os.PathLike, split: str
         for k in ("iou", "cd") + tuple(k for k, _ in _POSE_METRICS):
             if k in s:
                 ok = np.isfinite(s[k])
-                finite = s[k][ok]
-                half = clustered_mean_ci95(s[k][ok], np.asarray(r["trajectory"])[ok])[1] if finite.size else None
-                entry[k] = {"mean": float(finite.mean()) if finite.size else None,
+                mean, half, _ = clustered_mean_ci95(s[k][ok], r["trajectory"][ok])   # nan when nothing is finite
+                entry[k] = {"mean": float(mean) if ok.any() else None,
                             "ci95": _finite_ci(s[k], r["trajectory"]),
-                            "ci95_half": None if half is None or not np.isfinite(half) else float(half)}
+                            "ci95_half": float(half) if np.isfinite(half) else None}
         entry["per_object"] = _per_object_numbers(r)
         entry["tactile_sweep"] = {str(k): {m: float(np.mean(v[m])) for m in v} for k, v in r["tactile_sweep"].items()}
         summary["methods"].append(entry)
@@ -318,10 +317,7 @@ def _finite_ci(values: np.ndarray, groups: np.ndarray) -> str:
 
 
 def _sweep_ci(result: dict, k: int, metric: str) -> float:
-    """95 % half-width of ``metric`` at tactile budget ``k``, over trajectories where they are known."""
+    """95 % half-width of ``metric`` at tactile budget ``k``, over trajectories."""
     values = np.asarray(result["tactile_sweep"][k][metric])
-    groups = result.get("tactile_sweep_trajectory", {}).get(k)
-    if groups is None:
-        return float(mean_ci95(values)[1])
-    return float(clustered_mean_ci95(values, groups)[1])
+    return float(clustered_mean_ci95(values, result["tactile_sweep_trajectory"][k])[1])
 
