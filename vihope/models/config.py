@@ -23,10 +23,13 @@ from dataclasses import dataclass, field
 
 from vihope.voxels import VoxelConfig
 
-__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES"]
+__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES", "MAX_HEAD_MEMBERS"]
 
 #: Most rotation hypotheses a pose head may have (``ModelConfig.rotation_hypotheses``).
 MAX_HYPOTHESES = 8
+
+#: Most pose heads an ensemble may average (``ModelConfig.head_members``).
+MAX_HEAD_MEMBERS = 16
 
 MODEL_KINDS = ("vihope", "vita", "densefusion", "voxel_cnn")
 ABLATIONS = ("no_shape_completion", "no_vis_gan", "no_vis_mlp", "no_tactile", "no_point_cloud")
@@ -61,6 +64,10 @@ class ModelConfig:
         rotation_hypotheses: rotations ``T^r`` outputs, each with a score (1 = the paper's one
             rotation; more let near-symmetric objects' two poses be told apart: see
             :mod:`vihope.models.pose_heads`).
+        head_members: pose heads whose outputs are averaged (1 = the paper's one pair of MLPs; more =
+            an ensemble of refit heads, inference only: see :mod:`vihope.models.head_ensemble`).
+        head_inlier_deg: an ensemble's rotation averages the members within this angle of the
+            medoid member (0 = the medoid alone, 180 = all).
         point_feature_dim: per-point feature width of the point baselines.
         point_samples: points of the partial cloud the point baselines embed (evenly spaced over
             the valid points, so inference is deterministic).
@@ -85,6 +92,8 @@ class ModelConfig:
     head_hidden: tuple[int, ...] = (512, 256, 32)
     rotation_representation: str = "6d"
     rotation_hypotheses: int = 1
+    head_members: int = 1
+    head_inlier_deg: float = 90.0
     point_feature_dim: int = 128
     point_samples: int = 256
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
@@ -108,6 +117,15 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.rotation_representation must be '6d' or 'quaternion', "
                              f"got {self.rotation_representation!r}")
         _positive_int("rotation_hypotheses", self.rotation_hypotheses, 1, MAX_HYPOTHESES)
+        _positive_int("head_members", self.head_members, 1, MAX_HEAD_MEMBERS)
+        if self.head_members > 1 and self.rotation_hypotheses > 1:
+            raise ValueError(f"ModelConfig.head_members > 1 needs rotation_hypotheses = 1, got "
+                             f"{self.rotation_hypotheses} (an ensemble averages one rotation per member)")
+        if isinstance(self.head_inlier_deg, bool) or not isinstance(self.head_inlier_deg, (int, float)) \
+                or not 0.0 <= float(self.head_inlier_deg) <= 180.0:
+            raise ValueError(f"ModelConfig.head_inlier_deg must be a number in [0, 180], got {self.head_inlier_deg!r}")
+        if self.head_members > 1 and not self.predicts_pose:
+            raise ValueError(f"ModelConfig.head_members > 1 needs a pose model, got kind {self.kind!r}")
         _positive_int("latent_dim", self.latent_dim)
         _positive_int("image_feature_dim", self.image_feature_dim)
         _positive_int("gan_hidden", self.gan_hidden)

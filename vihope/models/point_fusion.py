@@ -21,7 +21,8 @@ from torch.nn import functional as F
 from vihope.models.config import ModelConfig
 from vihope.models.image_encoder import build_image_encoder
 from vihope.models.inputs import image_tensor, partial_cloud
-from vihope.models.pose_heads import PoseHeads, head_outputs
+from vihope.models.head_ensemble import build_pose_heads
+from vihope.models.pose_heads import head_outputs
 
 __all__ = ["PointFusionNet", "project_to_crop", "even_point_subset"]
 
@@ -74,8 +75,7 @@ class PointFusionNet(nn.Module):
         self.point_mlp1 = _pointwise([4, 64, pf])
         fused_in = pf + (self.image_encoder.map_channels if self.dense else 0)
         self.point_mlp2 = _pointwise([fused_in + pf + config.image_feature_dim, 128, 128])
-        self.heads = PoseHeads(128 + config.image_feature_dim + 4, config.head_hidden, config.rotation_representation,
-                               config.rotation_hypotheses)
+        self.heads = build_pose_heads(128 + config.image_feature_dim + 4, config)
 
     @property
     def head_geometry_columns(self) -> tuple[int, int]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 __all__ = ["quat_to_matrix_torch", "normalize_quat_torch", "canonical_quat_torch", "random_rotation_matrices",
-           "rotation_6d_to_matrix", "matrix_to_quat_torch"]
+           "rotation_6d_to_matrix", "matrix_to_quat_torch", "mean_quat_torch"]
 
 
 def normalize_quat_torch(q: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -69,3 +69,21 @@ def matrix_to_quat_torch(m: torch.Tensor) -> torch.Tensor:
     best = torch.nn.functional.one_hot(four_sq.argmax(dim=-1), 4).to(m.dtype)       # (..., 4)
     q = (cands * best[..., None]).sum(dim=-2)
     return normalize_quat_torch(q)
+
+
+def mean_quat_torch(q: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Average rotation ``(..., 4)`` of ``(..., K, 4)`` wxyz quaternions, canonicalised to ``w >= 0``.
+
+    The eigenvector of the largest eigenvalue of ``sum_k w_k q_k q_k^T`` (Markley et al., J. Guidance
+    2007): the rotation that minimises the summed squared chordal distances. ``q`` and ``-q`` count as
+    one rotation, so the signs of the inputs do not matter. ``weights`` ``(..., K)``, None = equal.
+    """
+    if q.ndim < 2 or q.shape[-1] != 4:
+        raise ValueError(f"mean_quat_torch expects (..., K, 4) quaternions, got {tuple(q.shape)}")
+    q = normalize_quat_torch(q)
+    w = torch.ones(q.shape[:-1], dtype=q.dtype, device=q.device) if weights is None else weights.to(q.dtype)
+    if w.shape != q.shape[:-1]:
+        raise ValueError(f"weights must be {tuple(q.shape[:-1])}, got {tuple(w.shape)}")
+    scatter = torch.einsum("...k,...ki,...kj->...ij", w, q, q)
+    _, vectors = torch.linalg.eigh(scatter.double())          # eigenvalues ascending
+    return canonical_quat_torch(vectors[..., :, -1].to(q.dtype))

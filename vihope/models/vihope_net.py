@@ -16,7 +16,8 @@ from vihope.models.gan import LatentDiscriminator, LatentGenerator
 from vihope.models.image_encoder import build_image_encoder
 from vihope.models.inputs import image_tensor, partial_cloud
 from vihope.models.rotation import rotation_6d_to_matrix
-from vihope.models.pose_heads import PoseHeads, head_outputs, mlp
+from vihope.models.head_ensemble import build_pose_heads
+from vihope.models.pose_heads import head_outputs, mlp
 
 __all__ = ["ViHOPENet"]
 
@@ -46,8 +47,7 @@ class ViHOPENet(nn.Module):
         if config.image_pose_head:   # the image stage's auxiliary head: f_i -> 6-D rotation
             self.image_pose_head = mlp(config.image_feature_dim, (256,), 6)
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
-        self.heads = PoseHeads(2 * lat + f_dim + 4, config.head_hidden, config.rotation_representation,
-                               config.rotation_hypotheses)
+        self.heads = build_pose_heads(2 * lat + f_dim + 4, config)
 
     def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""

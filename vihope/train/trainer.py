@@ -81,6 +81,10 @@ class Trainer:
         self.progress = progress
         if threads is not None:
             torch.set_num_threads(int(threads))
+        if model_config.head_members > 1:
+            raise ValueError(f"ModelConfig.head_members = {model_config.head_members}: pose-head ensembles are not "
+                             "trained as one; train single-head refit runs with different --seed values and merge them with "
+                             "vihope-ensemble")
         self.stages: list[Stage] = plan_stages(model_config, train_config)
         if not self.stages:
             raise ValueError("every stage of this model has 0 epochs; raise the epochs of the TrainConfig")

@@ -1,0 +1,163 @@
+"""Pose-head ensembles: the rotation average and vote, the ensemble module, merging refit checkpoints,
+and the trainer's refusal to train one."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from vihope.checkpoint import load_checkpoint, load_model, model_payload, save_checkpoint
+from vihope.cli.ensemble import main as ensemble_main
+from vihope.data.synthetic import render_frame, synthetic_objects
+from vihope.ensemble import merge_head_members
+from vihope.estimator import ViHOPE
+from vihope.models import ModelConfig, build_model
+from vihope.models.head_ensemble import PoseHeadEnsemble, robust_mean_rotation
+from vihope.models.pose_heads import PoseHeads
+from vihope.models.rotation import mean_quat_torch
+from vihope.preprocess import PreprocessConfig
+from vihope.train import TrainConfig, Trainer
+
+PC = PreprocessConfig(crop_size=32, max_depth_points=256, max_tactile_points=64)
+K = np.array([[115.2, 0.0, 31.5], [0.0, 115.2, 31.5], [0.0, 0.0, 1.0]])
+
+
+def _axis_angle(axis, deg) -> torch.Tensor:
+    axis = torch.tensor(axis, dtype=torch.float64) / np.linalg.norm(axis)
+    half = math.radians(deg) / 2
+    return torch.cat([torch.tensor([math.cos(half)], dtype=torch.float64), math.sin(half) * axis])
+
+
+def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> float:
+    return math.degrees(2 * math.acos(min(1.0, abs(float((a * b).sum())))))
+
+
+def test_mean_quat_is_sign_invariant_and_symmetric():
+    q = _axis_angle([0.3, -0.5, 0.8], 40.0)
+    same = mean_quat_torch(torch.stack([q, -q, q])[None])[0]
+    assert _angle_deg(same, q) < 1e-6 and same[0] >= 0
+    # +-20 deg about z average to the identity; a weight of 0 drops a member
+    pair = torch.stack([_axis_angle([0, 0, 1], 20.0), _axis_angle([0, 0, 1], -20.0), _axis_angle([1, 0, 0], 170.0)])
+    assert _angle_deg(mean_quat_torch(pair[None], torch.tensor([[1.0, 1.0, 0.0]]))[0], _axis_angle([1, 0, 0], 0)) < 1e-6
+    with pytest.raises(ValueError, match=r"\(\.\.\., K, 4\)"):
+        mean_quat_torch(torch.zeros(3, 3))
+    with pytest.raises(ValueError, match="weights must be"):
+        mean_quat_torch(pair[None], torch.ones(1, 2))
+
+
+def test_robust_mean_rotation_outvotes_a_wrong_member():
+    near = [_axis_angle([0, 0, 1], 10.0), _axis_angle([0, 0, 1], -10.0)]
+    wrong = _axis_angle([1, 0, 0], 120.0)
+    quats = torch.stack([wrong, *near])[None]
+    identity = _axis_angle([1, 0, 0], 0.0)
+    # the plain average is pulled far off by the one wrong member
+    assert _angle_deg(mean_quat_torch(quats)[0], identity) > 20.0
+    voted = robust_mean_rotation(quats, inlier_deg=90.0)[0]
+    assert _angle_deg(voted, identity) < 1e-6
+    # inlier 0 keeps the medoid alone (the first of the two tied near members); 180 averages all
+    assert _angle_deg(robust_mean_rotation(quats, 0.0)[0], near[0]) < 1e-6
+    np.testing.assert_allclose(robust_mean_rotation(quats, 180.0), mean_quat_torch(quats), atol=1e-9)
+    with pytest.raises(ValueError, match=r"\(B, K, 4\)"):
+        robust_mean_rotation(quats[0], 90.0)
+
+
+def test_ensemble_of_copies_equals_one_head_and_positions_average():
+    torch.manual_seed(0)
+    one = PoseHeads(12, (16, 8))
+    ens = PoseHeadEnsemble(3, 12, (16, 8))
+    for m in ens.members:
+        m.load_state_dict(one.state_dict())
+    x, mu, sigma = torch.randn(5, 12), torch.randn(5, 3), torch.rand(5) + 0.5
+    with torch.no_grad():
+        p1, q1 = one(x, mu, sigma)
+        pe, qe = ens(x, mu, sigma)
+    torch.testing.assert_close(pe, p1)
+    assert max(_angle_deg(a, b) for a, b in zip(qe.double(), q1.double())) < 0.05
+    ens.members[1].reset_parameters(seed=7)
+    positions, _ = ens.member_outputs(x, mu, sigma)
+    torch.testing.assert_close(ens(x, mu, sigma)[0], positions.mean(dim=1))
+    with pytest.raises(ValueError, match="not trained as one"):
+        ens.reset_parameters(seed=1)
+    with pytest.raises(ValueError, match=">= 2 members"):
+        PoseHeadEnsemble(1, 12, (16, 8))
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(head_members=0), "head_members must be an integer"),
+    (dict(head_members=2, rotation_hypotheses=2), "needs rotation_hypotheses = 1"),
+    (dict(head_members=2, kind="voxel_cnn"), "needs a pose model"),
+    (dict(head_inlier_deg=200.0), "head_inlier_deg must be a number in"),
+])
+def test_model_config_rejects_bad_ensembles(kw, match):
+    with pytest.raises(ValueError, match=match):
+        ModelConfig(**kw)
+
+
+def _refit_like(path, seed: int, base_seed: int = 0, config: ModelConfig = ModelConfig()):
+    """A checkpoint sharing ``base_seed``'s network with heads drawn from ``seed`` (as refit runs give)."""
+    model = build_model(config, seed=base_seed).eval()
+    model.heads.reset_parameters(seed=seed)
+    save_checkpoint(path, model_payload(model, config, PC, {"object_names": ["box"], "symmetries": [{}],
+                                                            "seed": seed}))
+    return model
+
+
+def _frame():
+    pose = np.array([0.0, 0.01, 0.4, 0.9, 0.1, 0.3, 0.2])
+    pose[3:] /= np.linalg.norm(pose[3:])
+    return render_frame(synthetic_objects()[0], pose, K, 64, np.random.default_rng(0), 0.2)[0]
+
+
+def test_merge_gives_the_members_combined_outputs(tmp_path):
+    members = [_refit_like(tmp_path / f"m{s}.pt", s) for s in (1, 2, 3)]
+    payload = merge_head_members([tmp_path / f"m{s}.pt" for s in (1, 2, 3)], inlier_deg=45.0)
+    save_checkpoint(tmp_path / "ens.pt", payload)
+    model, config, _, meta = load_model(tmp_path / "ens.pt")
+    assert config.head_members == 3 and config.head_inlier_deg == 45.0
+    assert [m["metadata"]["seed"] for m in meta["ensemble_members"]] == [1, 2, 3]
+    est = ViHOPE(model, config, PC)
+    batch = est._batch([_frame()])
+    with torch.no_grad():
+        out = model(batch, decode=False)
+        enc = members[0].encode_inputs(batch)
+        latent = members[0].complete(enc["latent_partial"], enc["image_feature"])
+        each = [m.pose(latent, enc) for m in members]
+    torch.testing.assert_close(out["position"], torch.stack([p for p, _ in each]).mean(dim=0))
+    expected = robust_mean_rotation(torch.stack([q for _, q in each], dim=1), 45.0)
+    torch.testing.assert_close(out["quaternion"], expected)
+    assert est.estimate(_frame()).valid
+
+
+def test_merge_rejects_members_of_different_networks(tmp_path):
+    _refit_like(tmp_path / "a.pt", 1)
+    _refit_like(tmp_path / "b.pt", 2, base_seed=5)
+    _refit_like(tmp_path / "c.pt", 3, config=ModelConfig(no_vis_mlp=True))
+    with pytest.raises(ValueError, match="outside the pose heads; .* differs"):
+        merge_head_members([tmp_path / "a.pt", tmp_path / "b.pt"])
+    with pytest.raises(ValueError, match=r"share one model config; .*\['no_vis_mlp'\]"):
+        merge_head_members([tmp_path / "a.pt", tmp_path / "c.pt"])
+    with pytest.raises(ValueError, match="needs 2..16 member checkpoints, got 1"):
+        merge_head_members([tmp_path / "a.pt"])
+    with pytest.raises(ValueError, match="head_inlier_deg"):
+        merge_head_members([tmp_path / "a.pt", tmp_path / "a.pt"], inlier_deg=-1.0)
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        merge_head_members([tmp_path / "a.pt", tmp_path / "missing.pt"])
+    save_checkpoint(tmp_path / "ens.pt", merge_head_members([tmp_path / "a.pt", tmp_path / "a.pt"]))
+    with pytest.raises(ValueError, match="cannot be an ensemble member.*head_members=2"):
+        merge_head_members([tmp_path / "a.pt", tmp_path / "ens.pt"])
+
+
+def test_ensemble_cli_writes_a_loadable_file_and_reports_errors(tmp_path, capsys):
+    for s in (1, 2):
+        _refit_like(tmp_path / f"m{s}.pt", s)
+    assert ensemble_main(["--out", str(tmp_path / "ens.pt"), str(tmp_path / "m1.pt"), str(tmp_path / "m2.pt")]) == 0
+    assert load_checkpoint(tmp_path / "ens.pt")["model_config"]["head_members"] == 2
+    assert ensemble_main(["--out", str(tmp_path / "bad.pt"), str(tmp_path / "m1.pt")]) == 2
+    assert "vihope-ensemble: an ensemble needs 2..16" in capsys.readouterr().err
+    assert not (tmp_path / "bad.pt").exists()
+
+
+def test_trainer_refuses_to_train_an_ensemble(tmp_path):
+    with pytest.raises(ValueError, match="not trained as one.*vihope-ensemble"):
+        Trainer(ModelConfig(head_members=2), TrainConfig(), tmp_path / "no_data", tmp_path / "run", progress=False)

@@ -1,0 +1,44 @@
+"""``vihope-ensemble``: one checkpoint averaging the pose heads of several refit runs of one snapshot.
+
+Example::
+
+    vihope-ensemble --out runs/ens/model.pt runs/refit_s0/model.pt runs/refit_s1/model.pt runs/refit_s2/model.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from vihope.checkpoint import load_model, save_checkpoint
+from vihope.ensemble import merge_head_members
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``vihope-ensemble``."""
+    p = argparse.ArgumentParser(prog="vihope-ensemble", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("members", nargs="+", help="member checkpoints (model.pt of refit runs of one snapshot)")
+    p.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
+    p.add_argument("--inlier-deg", type=float, default=90.0,
+                   help="the rotation averages the members within this angle of the medoid member (0-180)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        payload = merge_head_members(args.members, args.inlier_deg)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"vihope-ensemble: {e}", file=sys.stderr)
+        return 2
+    save_checkpoint(args.out, payload)
+    load_model(args.out)    # the written file loads as a model
+    print(f"wrote {args.out}: {len(args.members)} pose-head members")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

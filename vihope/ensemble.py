@@ -1,0 +1,78 @@
+"""Merge the pose heads of several refit runs into one checkpoint (``vihope-ensemble``).
+
+The members must be one network with different pose heads: the same model and preprocessing
+configs (one rotation hypothesis, not themselves ensembles) and equal weights everywhere outside
+``heads.*`` — what refit runs of one snapshot with different ``--seed`` values give. The merged
+model (``ModelConfig.head_members = K``) averages the members' outputs
+(:mod:`vihope.models.head_ensemble`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from vihope.checkpoint import load_checkpoint, resolve_checkpoint
+from vihope.models import ModelConfig
+from vihope.models.config import MAX_HEAD_MEMBERS
+
+__all__ = ["merge_head_members"]
+
+_HEADS = "heads."
+
+
+def _member(path: str | os.PathLike) -> tuple[dict[str, Any], ModelConfig]:
+    payload = load_checkpoint(resolve_checkpoint(path))
+    for key in ("model_config", "preprocess_config", "state_dict"):
+        if key not in payload:
+            raise ValueError(f"checkpoint {path} lacks {key!r}; it is not a model checkpoint")
+    config = ModelConfig.from_dict(payload["model_config"])
+    if config.head_members != 1 or config.rotation_hypotheses != 1 or not config.predicts_pose:
+        raise ValueError(f"checkpoint {path} cannot be an ensemble member: it needs one pose head with one rotation "
+                         f"hypothesis, got head_members={config.head_members}, rotation_hypotheses="
+                         f"{config.rotation_hypotheses}, kind={config.kind!r}")
+    return payload, config
+
+
+def merge_head_members(paths: Sequence[str | os.PathLike], inlier_deg: float = 90.0) -> dict[str, Any]:
+    """The model payload (for :func:`vihope.checkpoint.save_checkpoint`) combining the heads of ``paths``
+    (``ModelConfig.head_members = len(paths)``, ``head_inlier_deg = inlier_deg``).
+
+    Raises:
+        ValueError: fewer than 2 or more than ``MAX_HEAD_MEMBERS`` members; ``inlier_deg`` outside
+            [0, 180]; members that differ outside
+            their pose heads (configs or weights; the message names the first difference); a member
+            that is not a single-head pose model.
+        FileNotFoundError: a member file that does not exist.
+    """
+    if not 2 <= len(paths) <= MAX_HEAD_MEMBERS:
+        raise ValueError(f"an ensemble needs 2..{MAX_HEAD_MEMBERS} member checkpoints, got {len(paths)}")
+    ModelConfig(head_inlier_deg=inlier_deg)     # checks the value before any file is read
+    first, config = _member(paths[0])
+    base = first["state_dict"]
+    state = {k: v for k, v in base.items() if not k.startswith(_HEADS)}
+    members_meta = []
+    for i, path in enumerate(paths):
+        payload, cfg = (first, config) if i == 0 else _member(path)
+        if cfg != config:
+            diff = sorted(k for k, v in cfg.to_dict().items() if config.to_dict()[k] != v)
+            raise ValueError(f"ensemble members must share one model config; {path} differs from {paths[0]} in {diff}")
+        if payload["preprocess_config"] != first["preprocess_config"]:
+            raise ValueError(f"ensemble members must share one preprocess config; {path} differs from {paths[0]}")
+        sd = payload["state_dict"]
+        if set(sd) != set(base):
+            raise ValueError(f"ensemble members must have the same weights; {path} and {paths[0]} have different keys")
+        for k, v in sd.items():
+            if k.startswith(_HEADS):
+                state[f"{_HEADS}members.{i}.{k[len(_HEADS):]}"] = v
+            elif not torch.equal(v, base[k]):
+                raise ValueError(f"ensemble members must share every weight outside the pose heads; {path} differs "
+                                 f"from {paths[0]} in {k!r}. Merge refit runs of one snapshot (different --seed)")
+        members_meta.append({"checkpoint": os.fspath(path), "metadata": payload.get("metadata", {})})
+    merged = ModelConfig.from_dict({**config.to_dict(), "head_members": len(paths), "head_inlier_deg": inlier_deg})
+    metadata = {**first.get("metadata", {}), "ensemble_members": members_meta}
+    return {"model_config": merged.to_dict(), "preprocess_config": first["preprocess_config"], "state_dict": state,
+            "metadata": metadata}

@@ -1,0 +1,96 @@
+"""An ensemble of pose heads on one network (not in the paper): ``ModelConfig.head_members`` > 1.
+
+The refit stage trains fresh pose heads on a frozen network; their initialisation alone moves the
+validation Angular-S by about 3 deg (session 13: refit seeds 0/1/2). Averaging the heads of several
+refit runs of one snapshot gives a model that does not depend on which seed was drawn, and is
+usually better than the mean member. :func:`vihope.ensemble.merge_head_members` builds such a
+checkpoint from refit runs; the members are trained separately, never as an ensemble (the trainer
+refuses ``head_members > 1``).
+
+The ensemble's position is the mean of the members' positions. Its rotation is a vote, then an
+average (:func:`robust_mean_rotation`): the medoid member (least summed angle to the others) and
+the average (:func:`~vihope.models.rotation.mean_quat_torch`, sign-invariant) of the members within
+``inlier_deg`` of it. A plain average is wrong here: on a near-symmetric object one member can sit on
+the flipped face, and the mean of a rotation and its 180-deg flip is 90 deg from both (release 13's
+three refit heads: validation Angular-S 63.9 deg averaged, 50.2 deg voted with ``inlier_deg`` 90,
+against 51.6-54.8 deg for the members; README). Only one rotation hypothesis per member is supported.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from vihope.models.config import ModelConfig
+from vihope.models.pose_heads import PoseHeads
+from vihope.models.rotation import mean_quat_torch, normalize_quat_torch
+
+__all__ = ["PoseHeadEnsemble", "build_pose_heads", "robust_mean_rotation"]
+
+
+def robust_mean_rotation(quats: torch.Tensor, inlier_deg: float) -> torch.Tensor:
+    """``(B, 4)`` rotation of ``(B, K, 4)`` members' quaternions: the average of the members within
+    ``inlier_deg`` of the medoid (the member with the least summed angle to the others; ties: the
+    first). ``inlier_deg`` 0 keeps the medoid alone, 180 averages all."""
+    if quats.ndim != 3 or quats.shape[-1] != 4:
+        raise ValueError(f"robust_mean_rotation expects (B, K, 4) quaternions, got {tuple(quats.shape)}")
+    q = normalize_quat_torch(quats.double())
+    angle = 2.0 * torch.arccos(torch.einsum("bki,bli->bkl", q, q).abs().clamp(max=1.0))   # (B, K, K) rad
+    medoid = angle.sum(dim=-1).argmin(dim=-1)                                              # (B,)
+    to_medoid = angle[torch.arange(q.shape[0], device=q.device), medoid]                  # (B, K)
+    inliers = to_medoid <= math.radians(float(inlier_deg)) + 1e-9
+    inliers |= torch.nn.functional.one_hot(medoid, q.shape[1]).bool()                    # the medoid itself
+    return mean_quat_torch(q, inliers.to(q.dtype)).to(quats.dtype)
+
+
+class PoseHeadEnsemble(nn.Module):
+    """``K`` :class:`PoseHeads` on one input; the same call signatures as one :class:`PoseHeads`.
+
+    ``(features (B, D), mu (B, 3), sigma (B,)) -> (position (B, 3) m, quaternion (B, 4) unit)``: the
+    members' mean position and :func:`robust_mean_rotation`. Weights live in ``members.<k>.*``.
+    """
+
+    def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...], rotation_representation: str = "6d",
+                 inlier_deg: float = 90.0) -> None:
+        super().__init__()
+        if isinstance(members, bool) or not isinstance(members, int) or members < 2:
+            raise ValueError(f"PoseHeadEnsemble needs an integer >= 2 members, got {members!r}")
+        if not 0.0 <= float(inlier_deg) <= 180.0:
+            raise ValueError(f"inlier_deg must be in [0, 180], got {inlier_deg!r}")
+        self.inlier_deg = float(inlier_deg)
+        self.members = nn.ModuleList(PoseHeads(in_dim, hidden, rotation_representation) for _ in range(members))
+        self.in_dim = in_dim
+        self.hypotheses = 1
+        self.representation = rotation_representation
+
+    def member_outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every member's ``(positions (B, K, 3) m, quaternions (B, K, 4))``."""
+        outs = [m(features, mu, sigma) for m in self.members]
+        return torch.stack([p for p, _ in outs], dim=1), torch.stack([q for _, q in outs], dim=1)
+
+    def outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, None]:
+        """``(position (B, 3), quaternions (B, 1, 4), None)``, as :meth:`PoseHeads.outputs` with one hypothesis."""
+        positions, quats = self.member_outputs(features, mu, sigma)
+        return positions.mean(dim=1), robust_mean_rotation(quats, self.inlier_deg)[:, None], None
+
+    def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False
+                ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
+        position, quats, _ = self.outputs(features, mu, sigma)
+        out = {"position": position, "quaternion": quats[:, 0]}
+        return out if all_hypotheses else (position, quats[:, 0])
+
+    def reset_parameters(self, seed: int) -> None:
+        raise ValueError("a pose-head ensemble is not trained as one: refit single-head models from one snapshot "
+                         "with different --seed values and merge them with vihope-ensemble")
+
+
+def build_pose_heads(in_dim: int, config: ModelConfig) -> PoseHeads | PoseHeadEnsemble:
+    """The pose heads ``config`` asks for: one :class:`PoseHeads`, or an ensemble of ``config.head_members``."""
+    if config.head_members == 1:
+        return PoseHeads(in_dim, config.head_hidden, config.rotation_representation, config.rotation_hypotheses)
+    return PoseHeadEnsemble(config.head_members, in_dim, config.head_hidden, config.rotation_representation,
+                            config.head_inlier_deg)
