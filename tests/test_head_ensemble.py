@@ -99,7 +99,7 @@ def _refit_like(path, seed: int, base_seed: int = 0, config: ModelConfig = Model
     model = build_model(config, seed=base_seed).eval()
     model.heads.reset_parameters(seed=seed)
     save_checkpoint(path, model_payload(model, config, PC, {"object_names": ["box"], "symmetries": [{}],
-                                                            "seed": seed}))
+                                                            "command": f"refit --seed {seed}"}))
     return model
 
 
@@ -115,7 +115,9 @@ def test_merge_gives_the_members_combined_outputs(tmp_path):
     save_checkpoint(tmp_path / "ens.pt", payload)
     model, config, _, meta = load_model(tmp_path / "ens.pt")
     assert config.head_members == 3 and config.head_inlier_deg == 45.0
-    assert [m["metadata"]["seed"] for m in meta["ensemble_members"]] == [1, 2, 3]
+    assert [m["checkpoint"] for m in meta["ensemble_members"]] == [str(tmp_path / f"m{s}.pt") for s in (1, 2, 3)]
+    assert [m["command"] for m in meta["ensemble_members"]] == [f"refit --seed {s}" for s in (1, 2, 3)]
+    assert meta["object_names"] == ["box"] and meta["command"] is None
     est = ViHOPE(model, config, PC)
     batch = est._batch([_frame()])
     with torch.no_grad():
@@ -152,7 +154,9 @@ def test_ensemble_cli_writes_a_loadable_file_and_reports_errors(tmp_path, capsys
     for s in (1, 2):
         _refit_like(tmp_path / f"m{s}.pt", s)
     assert ensemble_main(["--out", str(tmp_path / "ens.pt"), str(tmp_path / "m1.pt"), str(tmp_path / "m2.pt")]) == 0
-    assert load_checkpoint(tmp_path / "ens.pt")["model_config"]["head_members"] == 2
+    payload = load_checkpoint(tmp_path / "ens.pt")
+    assert payload["model_config"]["head_members"] == 2
+    assert payload["metadata"]["command"].startswith("vihope-ensemble --out ")
     assert ensemble_main(["--out", str(tmp_path / "bad.pt"), str(tmp_path / "m1.pt")]) == 2
     assert "vihope-ensemble: an ensemble needs 2..16" in capsys.readouterr().err
     assert not (tmp_path / "bad.pt").exists()

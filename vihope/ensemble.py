@@ -23,6 +23,9 @@ __all__ = ["merge_head_members"]
 
 _HEADS = "heads."
 
+#: Member metadata that describes one training run: kept per member, not at the ensemble's top level.
+_RUN_KEYS = ("command", "init_from", "init_modules", "train_config", "history", "final_metrics")
+
 
 def _member(path: str | os.PathLike) -> tuple[dict[str, Any], ModelConfig]:
     payload = load_checkpoint(resolve_checkpoint(path))
@@ -37,9 +40,12 @@ def _member(path: str | os.PathLike) -> tuple[dict[str, Any], ModelConfig]:
     return payload, config
 
 
-def merge_head_members(paths: Sequence[str | os.PathLike], inlier_deg: float = 90.0) -> dict[str, Any]:
+def merge_head_members(paths: Sequence[str | os.PathLike], inlier_deg: float = 90.0,
+                       command: str | None = None) -> dict[str, Any]:
     """The model payload (for :func:`vihope.checkpoint.save_checkpoint`) combining the heads of ``paths``
-    (``ModelConfig.head_members = len(paths)``, ``head_inlier_deg = inlier_deg``).
+    (``ModelConfig.head_members = len(paths)``, ``head_inlier_deg = inlier_deg``). Its metadata keeps
+    the first member's data description (objects, symmetries, data seed) and ``command``; each
+    member's run (command, warm start, training config, final metrics) is in ``ensemble_members``.
 
     Raises:
         ValueError: fewer than 2 or more than ``MAX_HEAD_MEMBERS`` members; ``inlier_deg`` outside
@@ -71,8 +77,11 @@ def merge_head_members(paths: Sequence[str | os.PathLike], inlier_deg: float = 9
             elif not torch.equal(v, base[k]):
                 raise ValueError(f"ensemble members must share every weight outside the pose heads; {path} differs "
                                  f"from {paths[0]} in {k!r}. Merge refit runs of one snapshot (different --seed)")
-        members_meta.append({"checkpoint": os.fspath(path), "metadata": payload.get("metadata", {})})
+        meta = payload.get("metadata", {})
+        members_meta.append({"checkpoint": os.fspath(path),
+                             **{k: meta[k] for k in _RUN_KEYS if k in meta and k != "history"}})
     merged = ModelConfig.from_dict({**config.to_dict(), "head_members": len(paths), "head_inlier_deg": inlier_deg})
-    metadata = {**first.get("metadata", {}), "ensemble_members": members_meta}
+    metadata = {k: v for k, v in first.get("metadata", {}).items() if k not in _RUN_KEYS}
+    metadata.update(command=command, ensemble_members=members_meta)
     return {"model_config": merged.to_dict(), "preprocess_config": first["preprocess_config"], "state_dict": state,
             "metadata": metadata}

@@ -30,7 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        payload = merge_head_members(args.members, args.inlier_deg)
+        command = " ".join(["vihope-ensemble", *(argv if argv is not None else sys.argv[1:])])
+        payload = merge_head_members(args.members, args.inlier_deg, command=command)
     except (ValueError, FileNotFoundError) as e:
         print(f"vihope-ensemble: {e}", file=sys.stderr)
         return 2
