@@ -75,8 +75,16 @@ def test_ensemble_of_copies_equals_one_head_and_positions_average():
     torch.testing.assert_close(pe, p1)
     assert max(_angle_deg(a, b) for a, b in zip(qe.double(), q1.double())) < 0.05
     ens.members[1].reset_parameters(seed=7)
-    positions, _ = ens.member_outputs(x, mu, sigma)
-    torch.testing.assert_close(ens(x, mu, sigma)[0], positions.mean(dim=1))
+    ens.members[2].input_mean.fill_(0.3)
+    with torch.no_grad():
+        positions, quats = ens.member_outputs(x, mu, sigma)
+        for k, member in enumerate(ens.members):     # the batched pass equals each member's own
+            p_k, q_k = member(x, mu, sigma)
+            torch.testing.assert_close(positions[:, k], p_k)
+            torch.testing.assert_close(quats[:, k], q_k)
+        torch.testing.assert_close(ens(x, mu, sigma)[0], positions.mean(dim=1))
+    with pytest.raises(ValueError, match=r"expects \(B, 12\) features"):
+        ens(torch.zeros(2, 5), mu[:2], sigma[:2])
     with pytest.raises(ValueError, match="not trained as one"):
         ens.reset_parameters(seed=1)
     with pytest.raises(ValueError, match=">= 2 members"):

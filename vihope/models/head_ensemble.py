@@ -25,7 +25,7 @@ from torch import nn
 
 from vihope.models.config import ModelConfig
 from vihope.models.pose_heads import PoseHeads
-from vihope.models.rotation import mean_quat_torch, normalize_quat_torch
+from vihope.models.rotation import matrix_to_quat_torch, mean_quat_torch, normalize_quat_torch, rotation_6d_to_matrix
 
 __all__ = ["PoseHeadEnsemble", "build_pose_heads", "robust_mean_rotation"]
 
@@ -67,9 +67,36 @@ class PoseHeadEnsemble(nn.Module):
 
     def member_outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                        ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Every member's ``(positions (B, K, 3) m, quaternions (B, K, 4))``."""
-        outs = [m(features, mu, sigma) for m in self.members]
-        return torch.stack([p for p, _ in outs], dim=1), torch.stack([q for _, q in outs], dim=1)
+        """Every member's ``(positions (B, K, 3) m, quaternions (B, K, 4))``: what each member's own
+        forward pass gives, computed for all members at once (one batched matmul a layer)."""
+        if features.ndim != 2 or features.shape[1] != self.in_dim:
+            raise ValueError(f"PoseHeadEnsemble expects (B, {self.in_dim}) features, got {tuple(features.shape)}")
+        mean = torch.stack([m.input_mean for m in self.members])[:, None]          # (K, 1, D)
+        std = torch.stack([m.input_std for m in self.members])[:, None]
+        z = (features[None] - mean) / std                                          # (K, B, D)
+        translation, rotation = self._stacked()
+        residual = _stacked_mlp(translation, z)                                    # (K, B, 3)
+        position = mu[None] + sigma[None, :, None] * residual
+        r = _stacked_mlp(rotation, z)                                              # (K, B, w)
+        if self.representation == "quaternion":
+            quats = normalize_quat_torch(r)
+        else:
+            quats = matrix_to_quat_torch(rotation_6d_to_matrix(r))
+        return position.transpose(0, 1), quats.transpose(0, 1)
+
+    def _stacked(self) -> tuple[list, list]:
+        """The members' MLP weights stacked per layer (:func:`_stack_mlps`), kept until a weight changes
+        (its tensor version moves on, as with ``load_state_dict``) or gradients are on."""
+        params = [p for m in self.members for p in (*m.translation.parameters(), *m.rotation.parameters())]
+        key = tuple((id(p), p._version) for p in params)
+        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
+            return _stack_mlps([m.translation for m in self.members]), _stack_mlps([m.rotation for m in self.members])
+        if getattr(self, "_stack_key", None) != key:
+            with torch.no_grad():
+                self._stack_cache = (_stack_mlps([m.translation for m in self.members]),
+                                     _stack_mlps([m.rotation for m in self.members]))
+            self._stack_key = key
+        return self._stack_cache
 
     def outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, None]:
@@ -86,6 +113,28 @@ class PoseHeadEnsemble(nn.Module):
     def reset_parameters(self, seed: int) -> None:
         raise ValueError("a pose-head ensemble is not trained as one: refit single-head models from one snapshot "
                          "with different --seed values and merge them with vihope-ensemble")
+
+
+def _stack_mlps(mlps: list[nn.Sequential]) -> list[tuple[torch.Tensor, torch.Tensor] | None]:
+    """Per layer of K same-shaped ``Linear``/``ReLU`` MLPs: ``(weight^T (K, in, out), bias (K, 1, out))``
+    for a ``Linear``, None for a ``ReLU``."""
+    stacked: list[tuple[torch.Tensor, torch.Tensor] | None] = []
+    for layers in zip(*mlps):
+        if isinstance(layers[0], nn.Linear):
+            stacked.append((torch.stack([layer.weight.t() for layer in layers]),
+                            torch.stack([layer.bias for layer in layers])[:, None]))
+        elif isinstance(layers[0], nn.ReLU):
+            stacked.append(None)
+        else:
+            raise TypeError(f"pose-head MLPs hold Linear and ReLU layers, got {type(layers[0]).__name__}")
+    return stacked
+
+
+def _stacked_mlp(stacked: list[tuple[torch.Tensor, torch.Tensor] | None], z: torch.Tensor) -> torch.Tensor:
+    """``(K, B, out)``: the K MLPs of :func:`_stack_mlps`, the k-th applied to ``z[k]`` ``(K, B, in)``."""
+    for layer in stacked:
+        z = torch.relu(z) if layer is None else torch.baddbmm(layer[1], z, layer[0])
+    return z
 
 
 def build_pose_heads(in_dim: int, config: ModelConfig) -> PoseHeads | PoseHeadEnsemble:
