@@ -7,7 +7,8 @@
 #    features, 120 x 6,144 cached samples), cosine learning rates, warm-started from
 #    stage_gan.pt (release 5), then release 7's image stage + cGAN + pose + end-to-end + refit
 #    stages on top of it (release 7), then release 9's long end-to-end + refit stages, then release
-#    12's long cGAN stage + pose + end-to-end + refit stages (the shipped ViHOPE), and every
+#    12's long cGAN stage + pose + end-to-end + refit stages, then release 13-14's (below; the shipped ViHOPE
+#    votes over five refit heads), and every
 #    ablation from the snapshot it shares with the full model (No-Vis-MLP: the cGAN; the others:
 #    the autoencoder), so only the switched part differs, then given the same training after
 #    release 5 as ViHOPE (No-Vis-GAN: and release 12's long cGAN stage); 3. the baselines.
@@ -40,9 +41,9 @@ long_gan=(--preset default --threads 1 --no-progress --image-pose-head --ae-epoc
           --pose-epochs 120 --e2e-epochs 30 --refit-epochs 120 --lr-e2e 2e-4 --lr-schedule cosine
           --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head)
 vihope-train --data "$DATA" "${long_gan[@]}" --out $R/vihope_r12 --init-from $R/vihope_r9/model.pt
-# release 13 (the shipped ViHOPE, session 13): 60 more cGAN epochs at 2e-4 (only this run's pose snapshot
-# is used), then the end-to-end stage with the Jaccard weight 300 (the paper's 30 lets the point-cloud loss
-# undo the completion there), then the refit stage with seeds 0-2; seed 2 was the best on validation
+# release 13 (session 13): 60 more cGAN epochs at 2e-4 (only this run's pose snapshot is used), then the
+# end-to-end stage with the Jaccard weight 300 (the paper's 30 lets the point-cloud loss undo the completion
+# there), then the refit stage (seed 0 in the end-to-end run; seeds 1-4 below)
 vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r13_gan --image-pose-head \
              --ae-epochs 0 --image-epochs 0 --gan-epochs 60 --lr-gan 2e-4 --pose-epochs 120 --e2e-epochs 0 --refit-epochs 0 \
              --lr-schedule cosine --init-from $R/vihope_r12/stage_gan.pt \
@@ -50,10 +51,14 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
 vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r13_e2e --image-pose-head \
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 30 --refit-epochs 120 \
              --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/vihope_r13_gan/stage_pose.pt
-vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_default --image-pose-head \
-             --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 --refit-epochs 120 \
-             --lr-schedule cosine --init-from $R/vihope_r13_e2e/stage_e2e.pt --seed 2 \
-             --export assets/checkpoints/vihope_default.pt
+# release 14 (the shipped ViHOPE, session 14): the refit stage with seeds 1-4 on the same features, and one
+# checkpoint voting over the five heads (release 13 was seed 2's refit alone)
+for seed in 1 2 3 4; do
+  vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r13_refit_s$seed \
+               --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 \
+               --refit-epochs 120 --lr-schedule cosine --init-from $R/vihope_r13_e2e/stage_e2e.pt --seed $seed
+done
+vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r13_e2e/model.pt $R/vihope_r13_refit_s{1,2,3,4}/model.pt
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
@@ -86,9 +91,9 @@ done
 # session 12: No-Vis-GAN given release 12's long cGAN stage (the refit snapshot, the better one on validation)
 vihope-train --data "$DATA" "${long_gan[@]}" --ablation no_vis_gan --out $R/no_vis_gan_r12 \
              --init-from assets/checkpoints/no_vis_gan.pt --export assets/checkpoints/no_vis_gan.pt
-# session 13: No-Tactile and No-Vis-MLP given release 12's long cGAN stage, then release 13's end-to-end stage
-# (--alpha-e2e 300) and the refit; ship whichever snapshot has the lower Angular-S on validation
-for ablation in no_tactile no_vis_mlp; do
+# sessions 13-14: No-Tactile, No-Vis-MLP and No-Point-Cloud given release 12's long cGAN stage, then release
+# 13's end-to-end stage (--alpha-e2e 300) and the refit; ship whichever snapshot has the lower Angular-S on validation
+for ablation in no_tactile no_vis_mlp no_point_cloud; do
   vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/${ablation}_r13_gan --ablation $ablation \
                --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 40 --pose-epochs 0 --e2e-epochs 0 \
                --refit-epochs 0 --lr-schedule cosine --init-from assets/checkpoints/$ablation.pt \
@@ -98,6 +103,11 @@ for ablation in no_tactile no_vis_mlp; do
                --refit-epochs 120 --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/${ablation}_r13_gan/stage_gan.pt
   ship_best_snapshot $R/${ablation}_r13 $ablation
 done
+# session 14: No-Vis-GAN given release 13's end-to-end stage (--alpha-e2e 300) and the refit on its session-12 pose snapshot
+vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/no_vis_gan_r14 --ablation no_vis_gan \
+             --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 30 \
+             --refit-epochs 120 --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/no_vis_gan_r12/stage_pose.pt
+ship_best_snapshot $R/no_vis_gan_r14 no_vis_gan
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
