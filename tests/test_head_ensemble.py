@@ -83,6 +83,9 @@ def test_ensemble_of_copies_equals_one_head_and_positions_average():
             torch.testing.assert_close(positions[:, k], p_k)
             torch.testing.assert_close(quats[:, k], q_k)
         torch.testing.assert_close(ens(x, mu, sigma)[0], positions.mean(dim=1))
+    ens.double()        # the stacked weights follow a change of dtype (or device)
+    with torch.no_grad():
+        torch.testing.assert_close(ens(x.double(), mu.double(), sigma.double())[0], positions.double().mean(dim=1))
     with pytest.raises(ValueError, match=r"expects \(B, 12\) features"):
         ens(torch.zeros(2, 5), mu[:2], sigma[:2])
     with pytest.raises(ValueError, match="not trained as one"):

@@ -85,12 +85,13 @@ class PoseHeadEnsemble(nn.Module):
         return position.transpose(0, 1), quats.transpose(0, 1)
 
     def _stacked(self) -> tuple[list, list]:
-        """The members' MLP weights stacked per layer (:func:`_stack_mlps`), kept until a weight changes
-        (its tensor version moves on, as with ``load_state_dict``) or gradients are on."""
+        """The members' MLP weights stacked per layer (:func:`_stack_mlps`). Kept until a weight changes:
+        written in place (its version counter moves on, as with ``load_state_dict``) or moved to another
+        device or dtype (its storage changes). Rebuilt on every call while gradients flow."""
         params = [p for m in self.members for p in (*m.translation.parameters(), *m.rotation.parameters())]
-        key = tuple((id(p), p._version) for p in params)
         if torch.is_grad_enabled() and any(p.requires_grad for p in params):
             return _stack_mlps([m.translation for m in self.members]), _stack_mlps([m.rotation for m in self.members])
+        key = tuple((p.data_ptr(), p._version) for p in params)
         if getattr(self, "_stack_key", None) != key:
             with torch.no_grad():
                 self._stack_cache = (_stack_mlps([m.translation for m in self.members]),
