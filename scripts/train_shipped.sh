@@ -114,6 +114,13 @@ for seed in 1 2 3 4; do
                --e2e-epochs 0 --refit-epochs 120 --lr-schedule cosine --init-from $R/no_vis_gan_r14/stage_e2e.pt --seed $seed
 done
 vihope-ensemble --out assets/checkpoints/no_vis_gan.pt $R/no_vis_gan_r14/model.pt $R/no_vis_gan_r14_refit_s{1,2,3,4}/model.pt
+# ... and No-Tactile's session-13 network the same five refit heads (validation 50.4° against 55.1° for its one head)
+for seed in 1 2 3 4; do
+  vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/no_tactile_r14_refit_s$seed \
+               --ablation no_tactile --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 \
+               --e2e-epochs 0 --refit-epochs 120 --lr-schedule cosine --init-from $R/no_tactile_r13/stage_e2e.pt --seed $seed
+done
+vihope-ensemble --out assets/checkpoints/no_tactile.pt $R/no_tactile_r13/model.pt $R/no_tactile_r14_refit_s{1,2,3,4}/model.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
