@@ -51,14 +51,22 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
 vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r13_e2e --image-pose-head \
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 30 --refit-epochs 120 \
              --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/vihope_r13_gan/stage_pose.pt
-# release 14 (the shipped ViHOPE, session 14): the refit stage with seeds 1-4 on the same features, and one
-# checkpoint voting over the five heads (release 13 was seed 2's refit alone)
-for seed in 1 2 3 4; do
-  vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r13_refit_s$seed \
-               --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 \
-               --refit-epochs 120 --lr-schedule cosine --init-from $R/vihope_r13_e2e/stage_e2e.pt --seed $seed
-done
-vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r13_e2e/model.pt $R/vihope_r13_refit_s{1,2,3,4}/model.pt
+# ship_five_heads RUN PREFIX NAME [vihope-train options]: the refit stage alone with seeds 1-4 on RUN's
+# end-to-end snapshot (runs PREFIX_s1..4), then assets/checkpoints/NAME.pt voting over RUN's own refit head
+# (seed 0) and those four (vihope-ensemble)
+ship_five_heads() {
+  local run=$1 prefix=$2 name=$3 seed
+  shift 3
+  for seed in 1 2 3 4; do
+    vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out "${prefix}_s$seed" "$@" \
+                 --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 \
+                 --refit-epochs 120 --lr-schedule cosine --init-from "$run/stage_e2e.pt" --seed $seed
+  done
+  vihope-ensemble --out "assets/checkpoints/$name.pt" "$run/model.pt" "${prefix}"_s{1,2,3,4}/model.pt
+}
+# release 14 (the shipped ViHOPE, session 14): five refit heads on release 13's features, voting (release 13
+# was seed 2's refit alone)
+ship_five_heads $R/vihope_r13_e2e $R/vihope_r13_refit vihope_default
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
@@ -108,19 +116,9 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
              --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 30 \
              --refit-epochs 120 --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/no_vis_gan_r12/stage_pose.pt
 # ... then five refit heads voting, as release 14 (better on validation than either snapshot: 43.4° against 46.7°)
-for seed in 1 2 3 4; do
-  vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/no_vis_gan_r14_refit_s$seed \
-               --ablation no_vis_gan --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 \
-               --e2e-epochs 0 --refit-epochs 120 --lr-schedule cosine --init-from $R/no_vis_gan_r14/stage_e2e.pt --seed $seed
-done
-vihope-ensemble --out assets/checkpoints/no_vis_gan.pt $R/no_vis_gan_r14/model.pt $R/no_vis_gan_r14_refit_s{1,2,3,4}/model.pt
+ship_five_heads $R/no_vis_gan_r14 $R/no_vis_gan_r14_refit no_vis_gan --ablation no_vis_gan
 # ... and No-Tactile's session-13 network the same five refit heads (validation 50.4° against 55.1° for its one head)
-for seed in 1 2 3 4; do
-  vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/no_tactile_r14_refit_s$seed \
-               --ablation no_tactile --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 \
-               --e2e-epochs 0 --refit-epochs 120 --lr-schedule cosine --init-from $R/no_tactile_r13/stage_e2e.pt --seed $seed
-done
-vihope-ensemble --out assets/checkpoints/no_tactile.pt $R/no_tactile_r13/model.pt $R/no_tactile_r14_refit_s{1,2,3,4}/model.pt
+ship_five_heads $R/no_tactile_r13 $R/no_tactile_r14_refit no_tactile --ablation no_tactile
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
