@@ -29,7 +29,7 @@ from vihope.preprocess import PreprocessConfig
 from vihope.resources import resource_path
 
 __all__ = ["CHECKPOINT_FORMAT_VERSION", "DEFAULT_CHECKPOINT", "save_checkpoint", "load_checkpoint", "model_payload",
-           "load_model", "resolve_checkpoint", "shipped_checkpoints"]
+           "load_model_payload", "load_model", "resolve_checkpoint", "shipped_checkpoints"]
 
 CHECKPOINT_FORMAT_VERSION = 1
 _MAGIC = b"VIHOPE-CHECKPOINT\n"
@@ -90,13 +90,19 @@ def model_payload(model: nn.Module, model_config: ModelConfig, preprocess_config
             "metadata": dict(metadata or {})}
 
 
-def load_model(path: str | os.PathLike, device: str | torch.device = "cpu"
-               ) -> tuple[nn.Module, ModelConfig, PreprocessConfig, dict[str, Any]]:
-    """``(model in eval mode, model config, preprocess config, metadata)`` from a checkpoint file."""
-    payload = load_checkpoint(path, map_location=device)
+def load_model_payload(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """:func:`load_checkpoint`, checked to hold a model (``model_config``, ``preprocess_config``, ``state_dict``)."""
+    payload = load_checkpoint(path, map_location=map_location)
     for key in ("model_config", "preprocess_config", "state_dict"):
         if key not in payload:
             raise ValueError(f"checkpoint {path} lacks {key!r}; it is not a model checkpoint")
+    return payload
+
+
+def load_model(path: str | os.PathLike, device: str | torch.device = "cpu"
+               ) -> tuple[nn.Module, ModelConfig, PreprocessConfig, dict[str, Any]]:
+    """``(model in eval mode, model config, preprocess config, metadata)`` from a checkpoint file."""
+    payload = load_model_payload(path, map_location=device)
     config = ModelConfig.from_dict(payload["model_config"])
     model = build_model(config)
     try:

@@ -15,8 +15,8 @@ from typing import Any
 
 import torch
 
-from vihope.checkpoint import load_checkpoint, resolve_checkpoint
-from vihope.models import ModelConfig
+from vihope.checkpoint import load_model_payload, resolve_checkpoint
+from vihope.models import ModelConfig, build_model
 from vihope.models.config import MAX_HEAD_MEMBERS
 
 __all__ = ["merge_head_members"]
@@ -28,10 +28,7 @@ _RUN_KEYS = ("command", "init_from", "init_modules", "train_config", "history", 
 
 
 def _member(path: str | os.PathLike) -> tuple[dict[str, Any], ModelConfig]:
-    payload = load_checkpoint(resolve_checkpoint(path))
-    for key in ("model_config", "preprocess_config", "state_dict"):
-        if key not in payload:
-            raise ValueError(f"checkpoint {path} lacks {key!r}; it is not a model checkpoint")
+    payload = load_model_payload(resolve_checkpoint(path))
     config = ModelConfig.from_dict(payload["model_config"])
     if config.head_members != 1 or config.rotation_hypotheses != 1 or not config.predicts_pose:
         raise ValueError(f"checkpoint {path} cannot be an ensemble member: it needs one pose head with one rotation "
@@ -81,6 +78,7 @@ def merge_head_members(paths: Sequence[str | os.PathLike], inlier_deg: float = 9
         members_meta.append({"checkpoint": os.fspath(path),
                              **{k: meta[k] for k in _RUN_KEYS if k in meta and k != "history"}})
     merged = ModelConfig.from_dict({**config.to_dict(), "head_members": len(paths), "head_inlier_deg": inlier_deg})
+    build_model(merged).load_state_dict(state)     # the merged weights fit the ensemble model (strict)
     metadata = {k: v for k, v in first.get("metadata", {}).items() if k not in _RUN_KEYS}
     metadata.update(command=command, ensemble_members=members_meta)
     return {"model_config": merged.to_dict(), "preprocess_config": first["preprocess_config"], "state_dict": state,

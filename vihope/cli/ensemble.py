@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vihope.checkpoint import load_model, save_checkpoint
+from vihope.checkpoint import save_checkpoint
 from vihope.ensemble import merge_head_members
 
 __all__ = ["main", "build_parser"]
@@ -36,7 +36,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vihope-ensemble: {e}", file=sys.stderr)
         return 2
     save_checkpoint(args.out, payload)
-    load_model(args.out)    # the written file loads as a model
     print(f"wrote {args.out}: {len(args.members)} pose-head members")
     return 0
 

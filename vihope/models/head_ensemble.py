@@ -88,14 +88,16 @@ class PoseHeadEnsemble(nn.Module):
         """The members' MLP weights stacked per layer (:func:`_stack_mlps`). Kept until a weight changes:
         written in place (its version counter moves on, as with ``load_state_dict``) or moved to another
         device or dtype (its storage changes). Rebuilt on every call while gradients flow."""
+        def stack() -> tuple[list, list]:
+            return _stack_mlps([m.translation for m in self.members]), _stack_mlps([m.rotation for m in self.members])
+
         params = [p for m in self.members for p in (*m.translation.parameters(), *m.rotation.parameters())]
         if torch.is_grad_enabled() and any(p.requires_grad for p in params):
-            return _stack_mlps([m.translation for m in self.members]), _stack_mlps([m.rotation for m in self.members])
+            return stack()
         key = tuple((p.data_ptr(), p._version) for p in params)
         if getattr(self, "_stack_key", None) != key:
             with torch.no_grad():
-                self._stack_cache = (_stack_mlps([m.translation for m in self.members]),
-                                     _stack_mlps([m.rotation for m in self.members]))
+                self._stack_cache = stack()
             self._stack_key = key
         return self._stack_cache
 
