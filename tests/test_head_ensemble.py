@@ -12,6 +12,8 @@ from vihope.cli.ensemble import main as ensemble_main
 from vihope.data.synthetic import render_frame, synthetic_objects
 from vihope.ensemble import merge_head_members
 from vihope.estimator import ViHOPE
+from vihope.geometry import quat_from_axis_angle
+from vihope.metrics import angular_error_deg
 from vihope.models import ModelConfig, build_model
 from vihope.models.head_ensemble import PoseHeadEnsemble, robust_mean_rotation
 from vihope.models.pose_heads import PoseHeads
@@ -24,13 +26,11 @@ K = np.array([[115.2, 0.0, 31.5], [0.0, 115.2, 31.5], [0.0, 0.0, 1.0]])
 
 
 def _axis_angle(axis, deg) -> torch.Tensor:
-    axis = torch.tensor(axis, dtype=torch.float64) / np.linalg.norm(axis)
-    half = math.radians(deg) / 2
-    return torch.cat([torch.tensor([math.cos(half)], dtype=torch.float64), math.sin(half) * axis])
+    return torch.from_numpy(quat_from_axis_angle(np.asarray(axis, dtype=float), math.radians(deg)))
 
 
 def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> float:
-    return math.degrees(2 * math.acos(min(1.0, abs(float((a * b).sum())))))
+    return float(angular_error_deg(a.detach().double().numpy()[None], b.detach().double().numpy()[None])[0])
 
 
 def test_mean_quat_is_sign_invariant_and_symmetric():
