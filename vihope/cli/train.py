@@ -58,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ViHOPE with the auxiliary image rotation head that the image stage (--image-epochs) trains")
     p.add_argument("--rotation-hypotheses", type=int, default=1,
                    help="rotation hypotheses of the pose heads, each with a score (default 1, the paper's)")
+    p.add_argument("--color-grid", type=int, default=0,
+                   help="ViHOPE: append the depth points' colours binned on this many cells per axis of the "
+                        "normalised frame to the pose heads' input (0-8; default 0 = off, the paper's heads)")
     for stage in ("ae", "image", "gan", "pose", "e2e"):
         p.add_argument(f"--lr-{stage}", type=float, default=None,
                        help=f"Adam learning rate of the {stage} stage (default: the preset's)")
@@ -105,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         train_config = preset(args.preset, **overrides)
         model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,
                                    image_pose_head=args.image_pose_head, rotation_hypotheses=args.rotation_hypotheses,
+                                   color_grid=args.color_grid,
                                    **{a: True for a in args.ablation})
         objects = None if args.objects is None else [o.strip() for o in args.objects.split(",") if o.strip()]
         trainer = Trainer(model_config, train_config, args.data, args.out, objects=objects,

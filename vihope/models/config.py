@@ -23,13 +23,15 @@ from dataclasses import dataclass, field
 
 from vihope.voxels import VoxelConfig
 
-__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES", "MAX_HEAD_MEMBERS"]
+__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES", "MAX_HEAD_MEMBERS", "MAX_COLOR_GRID"]
 
 #: Most rotation hypotheses a pose head may have (``ModelConfig.rotation_hypotheses``).
 MAX_HYPOTHESES = 8
 
 #: Most pose heads an ensemble may average (``ModelConfig.head_members``).
 MAX_HEAD_MEMBERS = 16
+#: Largest ``ModelConfig.color_grid`` (8 cells per axis: 2,048 head inputs).
+MAX_COLOR_GRID = 8
 
 MODEL_KINDS = ("vihope", "vita", "densefusion", "voxel_cnn")
 ABLATIONS = ("no_shape_completion", "no_vis_gan", "no_vis_mlp", "no_tactile", "no_point_cloud")
@@ -68,6 +70,8 @@ class ModelConfig:
             an ensemble of refit heads, inference only: see :mod:`vihope.models.head_ensemble`).
         head_inlier_deg: an ensemble's rotation averages the members within this angle of the
             medoid member (0 = the medoid alone, 180 = all).
+        color_grid: cells per axis of the colour layout appended to ViHOPE's pose-head input
+            (0 = off, the paper's heads; see :mod:`vihope.models.color_grid`, not in the paper).
         point_feature_dim: per-point feature width of the point baselines.
         point_samples: points of the partial cloud the point baselines embed (evenly spaced over
             the valid points, so inference is deterministic).
@@ -94,6 +98,7 @@ class ModelConfig:
     rotation_hypotheses: int = 1
     head_members: int = 1
     head_inlier_deg: float = 90.0
+    color_grid: int = 0
     point_feature_dim: int = 128
     point_samples: int = 256
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
@@ -126,6 +131,13 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.head_inlier_deg must be a number in [0, 180], got {self.head_inlier_deg!r}")
         if self.head_members > 1 and not self.predicts_pose:
             raise ValueError(f"ModelConfig.head_members > 1 needs a pose model, got kind {self.kind!r}")
+        if isinstance(self.color_grid, bool) or not isinstance(self.color_grid, int) \
+                or not 0 <= self.color_grid <= MAX_COLOR_GRID:
+            raise ValueError(f"ModelConfig.color_grid must be an integer in [0, {MAX_COLOR_GRID}] (0 = off), "
+                             f"got {self.color_grid!r}")
+        if self.color_grid and (self.kind != "vihope" or self.no_point_cloud):
+            raise ValueError("ModelConfig.color_grid colours the depth points for ViHOPE's pose heads; it needs kind "
+                             f"'vihope' with depth points, got kind {self.kind!r}, no_point_cloud={self.no_point_cloud}")
         _positive_int("latent_dim", self.latent_dim)
         _positive_int("image_feature_dim", self.image_feature_dim)
         _positive_int("gan_hidden", self.gan_hidden)

@@ -2,7 +2,8 @@
 
 ``forward(batch)`` runs: partial cloud -> normalise (mu^p, sigma^p) -> voxels V^p -> E_AE -> l^p;
 image -> FE_I -> f_i; G(l^p, f_i) -> l̂^c (skipped by No-Shape-Completion, which uses l^p);
-D_AE(l̂^c) -> completed voxel logits; pose heads on concat(l̂^c, f_i, mu^p, sigma^p, l^p).
+D_AE(l̂^c) -> completed voxel logits; pose heads on concat(l̂^c, f_i, mu^p, sigma^p, l^p), and the
+colour layout of :mod:`vihope.models.color_grid` after them when ``ModelConfig.color_grid > 0``.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import torch
 from torch import nn
 
 from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
+from vihope.models.color_grid import color_grid_dim, color_grid_feature
 from vihope.models.config import ModelConfig
 from vihope.models.gan import LatentDiscriminator, LatentGenerator
 from vihope.models.image_encoder import build_image_encoder
@@ -47,7 +49,7 @@ class ViHOPENet(nn.Module):
         if config.image_pose_head:   # the image stage's auxiliary head: f_i -> 6-D rotation
             self.image_pose_head = mlp(config.image_feature_dim, (256,), 6)
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
-        self.heads = build_pose_heads(2 * lat + f_dim + 4, config)
+        self.heads = build_pose_heads(2 * lat + f_dim + 4 + color_grid_dim(config.color_grid), config)
 
     def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""
@@ -65,8 +67,11 @@ class ViHOPENet(nn.Module):
         cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
         vp = cloud.voxels(cfg.voxel.resolution, cfg.voxel.extent)
         image = batch["rgb_crop"]
-        return {"latent_partial": self.encoder(vp), "image_feature": self.image_encoder(image_tensor(image)),
-                "mu": cloud.mu, "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp}
+        enc = {"latent_partial": self.encoder(vp), "image_feature": self.image_encoder(image_tensor(image)),
+               "mu": cloud.mu, "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp}
+        if cfg.color_grid:
+            enc["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid)
+        return enc
 
     def complete(self, latent_partial: torch.Tensor, image_feature: torch.Tensor) -> torch.Tensor:
         """``l̂^c``: the generator's output (or ``l^p`` itself for No-Shape-Completion)."""
@@ -81,11 +86,14 @@ class ViHOPENet(nn.Module):
         return start, start + 4
 
     def head_features(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> torch.Tensor:
-        """``(B, D)`` pose-head input ``concat(l̂^c, f_i, mu^p, sigma^p, l^p)`` (no ``f_i`` for No-Vis-MLP)."""
+        """``(B, D)`` pose-head input ``concat(l̂^c, f_i, mu^p, sigma^p, l^p[, colour grid])`` (no ``f_i``
+        for No-Vis-MLP)."""
         parts = [latent]
         if not self.config.no_vis_mlp:
             parts.append(enc["image_feature"])
         parts += [enc["mu"], enc["sigma"][:, None], enc["latent_partial"]]
+        if self.config.color_grid:
+            parts.append(enc["color_grid"].to(latent.dtype))
         return torch.cat(parts, dim=1)
 
     def pose(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

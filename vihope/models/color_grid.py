@@ -1,0 +1,85 @@
+"""Colour layout of the visible surface: the image's colours binned on a coarse grid of the normalised frame (not in the paper).
+
+A near-symmetric object (a mustard bottle's label side and back, scissors turned over, a wrench's two
+faces) fits the visuotactile cloud equally well in two poses; only its colours tell them apart. The
+paper's ImageNet-pretrained image encoder brings that to the pose heads through ``f_i``; the small
+encoder trained from scratch here barely does (release 14: mustard bottle 101 deg, wrench 120 deg on
+the test split, and nearly as bad on the training frames). This feature gives the heads the colours
+directly, DenseFusion-style, but without any weights to train: each depth point of ``P^D`` takes the
+colour of the RGB crop where it projects, and the points are binned by their position in the
+normalised frame (centroid ``mu^p``, scale ``sigma^p``) into ``G^3`` cells over ``[-1, 1]^3``, which
+holds every point (``sigma^p`` is the farthest point's distance). A cell
+holds the mean colour of its points (ImageNet-normalised RGB, as the image encoder reads it) and the
+fraction of the points that fall in it; an empty cell holds zeros. Tactile points are left out: what
+the camera shows at a contact is the finger, not the object.
+
+``ModelConfig.color_grid = G`` (0 = off, the paper's heads) appends the ``4 G^3`` values to the
+pose heads' input. With no trainable part, a refit stage on a trained network can add it.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+from vihope.models.inputs import PartialCloud, image_tensor
+from vihope.models.point_fusion import project_to_crop
+
+__all__ = ["COLOR_GRID_CHANNELS", "color_grid_dim", "point_colors", "binned_colors", "color_grid_feature"]
+
+#: Values per cell: mean R, G, B (ImageNet-normalised) and the fraction of the points in the cell.
+COLOR_GRID_CHANNELS = 4
+
+
+def color_grid_dim(cells: int) -> int:
+    """Length of the feature for ``cells`` per axis (0 when off)."""
+    return COLOR_GRID_CHANNELS * cells ** 3
+
+
+def point_colors(points: torch.Tensor, image: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor) -> torch.Tensor:
+    """``(B, N, 3)`` colours of ``image`` (B, 3, S, S) where camera points ``(B, N, 3)`` (m) project.
+
+    ``K`` (B, 3, 3) intrinsics, ``crop_box`` (B, 4) ``(u0, v0, u1, v1)`` pixels of the crop in the
+    full image. Bilinear; a point outside the crop takes the nearest border pixel.
+    """
+    grid = project_to_crop(points, K, crop_box)[:, :, None, :].to(image.dtype)   # (B, N, 1, 2)
+    sampled = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return sampled[..., 0].transpose(1, 2)                                         # (B, N, 3)
+
+
+def binned_colors(normalized: torch.Tensor, valid: torch.Tensor, colors: torch.Tensor, cells: int,
+                  extent: float) -> torch.Tensor:
+    """``(B, 4 G^3)``: per cell of a ``G^3`` grid over ``[-extent, extent]^3``, mean colour and point fraction.
+
+    Args:
+        normalized: ``(B, N, 3)`` points in the normalised frame. valid: ``(B, N)`` bool.
+        colors: ``(B, N, 3)``. cells: ``G`` >= 1. extent: half side of the grid (> 0).
+    Points outside the grid go to the nearest border cell. Layout: ``(cell, channel)`` flattened,
+    cell index ``(i * G + j) * G + k`` for x, y, z bins ``i, j, k``.
+    """
+    if cells < 1 or extent <= 0:
+        raise ValueError(f"binned_colors needs cells >= 1 and extent > 0, got cells={cells}, extent={extent}")
+    b, n, _ = normalized.shape
+    ijk = ((normalized / extent + 1.0) * 0.5 * cells).floor().long().clamp(0, cells - 1)
+    flat = (ijk[..., 0] * cells + ijk[..., 1]) * cells + ijk[..., 2]               # (B, N)
+    w = valid.to(colors.dtype)
+    sums = colors.new_zeros(b, cells ** 3, 3).scatter_add_(1, flat[..., None].expand(b, n, 3), colors * w[..., None])
+    counts = colors.new_zeros(b, cells ** 3).scatter_add_(1, flat, w)
+    mean = sums / counts.clamp_min(1.0)[..., None]
+    fraction = counts / counts.sum(dim=1, keepdim=True).clamp_min(1.0)
+    return torch.cat([mean, fraction[..., None]], dim=-1).reshape(b, -1)
+
+
+def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int) -> torch.Tensor:
+    """``(B, 4 G^3)`` colour layout of a batch's depth points (see the module docstring).
+
+    Reads ``rgb_crop``, ``K`` and ``crop_box`` from ``batch``; ``cloud`` is its :class:`PartialCloud`.
+    """
+    for key in ("rgb_crop", "K", "crop_box"):
+        if key not in batch:
+            raise ValueError(f"the colour grid needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
+                             f"found keys {sorted(batch)}")
+    image = image_tensor(batch["rgb_crop"])
+    colors = point_colors(cloud.points, image, batch["K"].to(cloud.points.dtype), batch["crop_box"])
+    visible = cloud.valid & ~cloud.is_tactile
+    return binned_colors(cloud.normalized(), visible, colors.to(cloud.points.dtype), cells, extent=1.0)
