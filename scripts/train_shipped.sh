@@ -7,8 +7,8 @@
 #    features, 120 x 6,144 cached samples), cosine learning rates, warm-started from
 #    stage_gan.pt (release 5), then release 7's image stage + cGAN + pose + end-to-end + refit
 #    stages on top of it (release 7), then release 9's long end-to-end + refit stages, then release
-#    12's long cGAN stage + pose + end-to-end + refit stages, then release 13-14's (below; the shipped ViHOPE
-#    votes over five refit heads), and every
+#    12's long cGAN stage + pose + end-to-end + refit stages, then release 13-15's (below; the shipped ViHOPE
+#    votes over five refit heads that read the colour grid), and every
 #    ablation from the snapshot it shares with the full model (No-Vis-MLP: the cGAN; the others:
 #    the autoencoder), so only the switched part differs, then given the same training after
 #    release 5 as ViHOPE (No-Vis-GAN: and release 12's long cGAN stage); 3. the baselines.
@@ -51,22 +51,37 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
 vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/vihope_r13_e2e --image-pose-head \
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 30 --refit-epochs 120 \
              --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/vihope_r13_gan/stage_pose.pt
-# ship_five_heads RUN PREFIX NAME [vihope-train options]: the refit stage alone with seeds 1-4 on RUN's
-# end-to-end snapshot (runs PREFIX_s1..4), then assets/checkpoints/NAME.pt voting over RUN's own refit head
-# (seed 0) and those four (vihope-ensemble)
-ship_five_heads() {
-  local run=$1 prefix=$2 name=$3 seed
+# refit_seeds RUN PREFIX "SEEDS" [vihope-train options]: the refit stage alone on RUN's end-to-end snapshot,
+# one run PREFIX_sN per seed N
+refit_seeds() {
+  local run=$1 prefix=$2 seeds=$3 seed
   shift 3
-  for seed in 1 2 3 4; do
+  for seed in $seeds; do
     vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out "${prefix}_s$seed" "$@" \
                  --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 \
                  --refit-epochs 120 --lr-schedule cosine --init-from "$run/stage_e2e.pt" --seed $seed
   done
+}
+# ship_five_heads RUN PREFIX NAME [vihope-train options]: refit seeds 1-4 (runs PREFIX_s1..4), then
+# assets/checkpoints/NAME.pt voting over RUN's own refit head and those four
+ship_five_heads() {
+  local run=$1 prefix=$2 name=$3
+  shift 3
+  refit_seeds "$run" "$prefix" "1 2 3 4" "$@"
   vihope-ensemble --out "assets/checkpoints/$name.pt" "$run/model.pt" "${prefix}"_s{1,2,3,4}/model.pt
 }
-# release 14 (the shipped ViHOPE, session 14): five refit heads on release 13's features, voting (release 13
-# was seed 2's refit alone)
-ship_five_heads $R/vihope_r13_e2e $R/vihope_r13_refit vihope_default
+# ship_five_color_heads RUN PREFIX NAME [vihope-train options]: five refit heads that also read the colour
+# grid (--color-grid 4; RUN's own head does not, so seeds 0-4 are all refit), merged into NAME.pt
+ship_five_color_heads() {
+  local run=$1 prefix=$2 name=$3
+  shift 3
+  refit_seeds "$run" "$prefix" "0 1 2 3 4" --color-grid 4 "$@"
+  vihope-ensemble --out "assets/checkpoints/$name.pt" "${prefix}"_s{0,1,2,3,4}/model.pt
+}
+# release 15 (the shipped ViHOPE, session 15): five refit heads on release 13's features that also read the
+# colour grid, voting (release 14, session 14, was `ship_five_heads $R/vihope_r13_e2e $R/vihope_r13_refit
+# vihope_default`: the same vote over five heads without the colour grid; release 13 was seed 2's refit alone)
+ship_five_color_heads $R/vihope_r13_e2e $R/vihope_r15_color vihope_default
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
@@ -119,6 +134,11 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
 ship_five_heads $R/no_vis_gan_r14 $R/no_vis_gan_r14_refit no_vis_gan --ablation no_vis_gan
 # ... and No-Tactile's session-13 network the same five refit heads (validation 50.4° against 55.1° for its one head)
 ship_five_heads $R/no_tactile_r13 $R/no_tactile_r14_refit no_tactile --ablation no_tactile
+# session 15: No-Shape-Completion and No-Vis-GAN given five colour-grid refit heads on the network they already
+# had, as release 15 (No-Vis-MLP has no image input to its heads, No-Point-Cloud no depth points; No-Tactile's
+# were not run for lack of time)
+ship_five_color_heads $R/no_shape_completion_r11 $R/no_shape_completion_r15_color no_shape_completion --ablation no_shape_completion
+ship_five_color_heads $R/no_vis_gan_r14 $R/no_vis_gan_r15_color no_vis_gan --ablation no_vis_gan
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
