@@ -30,6 +30,9 @@ def test_binned_colors_means_and_fractions_by_hand():
     far = binned_colors(torch.tensor([[[5.0, 5.0, 5.0]]]), torch.tensor([[True]]), cols[:, :1], 2, 1.0)
     assert far.reshape(8, 4)[7, 3] == 1.0
     assert color_grid_dim(4) == 256 and color_grid_dim(0) == 0
+    # no visible point (a frame seen by touch alone): all zeros, no NaN
+    none = binned_colors(pts, torch.zeros_like(valid), cols, cells=2, extent=1.0)
+    assert torch.equal(none, torch.zeros_like(none))
     with pytest.raises(ValueError, match="cells >= 1"):
         binned_colors(pts, valid, cols, cells=0, extent=1.0)
 
