@@ -134,11 +134,11 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
 ship_five_heads $R/no_vis_gan_r14 $R/no_vis_gan_r14_refit no_vis_gan --ablation no_vis_gan
 # ... and No-Tactile's session-13 network the same five refit heads (validation 50.4° against 55.1° for its one head)
 ship_five_heads $R/no_tactile_r13 $R/no_tactile_r14_refit no_tactile --ablation no_tactile
-# session 15: No-Shape-Completion and No-Vis-GAN given five colour-grid refit heads on the network they already
-# had, as release 15 (No-Vis-MLP has no image input to its heads, No-Point-Cloud no depth points; No-Tactile's
-# were not run for lack of time)
+# session 15: the ablations whose heads can read the colour grid given five colour-grid refit heads on the
+# network they already had, as release 15 (No-Vis-MLP has no image input to its heads, No-Point-Cloud no depth points)
 ship_five_color_heads $R/no_shape_completion_r11 $R/no_shape_completion_r15_color no_shape_completion --ablation no_shape_completion
 ship_five_color_heads $R/no_vis_gan_r14 $R/no_vis_gan_r15_color no_vis_gan --ablation no_vis_gan
+ship_five_color_heads $R/no_tactile_r13 $R/no_tactile_r15_color no_tactile --ablation no_tactile
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 \
              --no-progress --out $R/vita --model vita --export assets/checkpoints/vita.pt
 vihope-train --data "$DATA" --preset default --pose-epochs 78 --e2e-epochs 10 --lr-schedule cosine --threads 1 --no-progress \
