@@ -24,8 +24,8 @@ import torch
 from torch import nn
 
 from vihope.models.config import ModelConfig
-from vihope.models.pose_heads import PoseHeads
-from vihope.models.rotation import matrix_to_quat_torch, mean_quat_torch, normalize_quat_torch, rotation_6d_to_matrix
+from vihope.models.pose_heads import PoseHeads, rotation_output_to_quat
+from vihope.models.rotation import mean_quat_torch, normalize_quat_torch
 
 __all__ = ["PoseHeadEnsemble", "build_pose_heads", "robust_mean_rotation"]
 
@@ -77,11 +77,7 @@ class PoseHeadEnsemble(nn.Module):
         translation, rotation = self._stacked()
         residual = _stacked_mlp(translation, z)                                    # (K, B, 3)
         position = mu[None] + sigma[None, :, None] * residual
-        r = _stacked_mlp(rotation, z)                                              # (K, B, w)
-        if self.representation == "quaternion":
-            quats = normalize_quat_torch(r)
-        else:
-            quats = matrix_to_quat_torch(rotation_6d_to_matrix(r))
+        quats = rotation_output_to_quat(_stacked_mlp(rotation, z), self.representation)   # (K, B, 4)
         return position.transpose(0, 1), quats.transpose(0, 1)
 
     def _stacked(self) -> tuple[list, list]:

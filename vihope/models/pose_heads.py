@@ -42,7 +42,7 @@ from torch import nn
 from vihope.models.config import MAX_HYPOTHESES
 from vihope.models.rotation import matrix_to_quat_torch, normalize_quat_torch, rotation_6d_to_matrix
 
-__all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS", "MIN_FEATURE_STD", "head_outputs"]
+__all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS", "MIN_FEATURE_STD", "head_outputs", "rotation_output_to_quat"]
 
 ROTATION_REPRESENTATIONS = ("6d", "quaternion")
 
@@ -51,6 +51,14 @@ _IDENTITY = {"6d": (1.0, 0.0, 0.0, 0.0, 1.0, 0.0), "quaternion": (1.0, 0.0, 0.0,
 
 #: Floor of a learned feature column's std when the heads' inputs are z-scored (see the module docstring).
 MIN_FEATURE_STD = 0.1
+
+
+def rotation_output_to_quat(r: torch.Tensor, representation: str) -> torch.Tensor:
+    """``(..., w)`` raw rotation output of ``T^r`` (w = 4 for "quaternion", 6 for "6d") -> ``(..., 4)``
+    unit quaternion (wxyz)."""
+    if representation == "quaternion":
+        return normalize_quat_torch(r)
+    return matrix_to_quat_torch(rotation_6d_to_matrix(r.reshape(-1, r.shape[-1]))).reshape(*r.shape[:-1], 4)
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
@@ -162,11 +170,7 @@ class PoseHeads(nn.Module):
         m, w = self.hypotheses, self._width
         r = out[:, :m * w].reshape(-1, m, w)
         scores = out[:, m * w:] if m > 1 else None
-        if self.representation == "quaternion":
-            quats = normalize_quat_torch(r)
-        else:
-            quats = matrix_to_quat_torch(rotation_6d_to_matrix(r.reshape(-1, w))).reshape(-1, m, 4)
-        return position, quats, scores
+        return position, rotation_output_to_quat(r, self.representation), scores
 
     def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
