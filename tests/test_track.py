@@ -53,6 +53,9 @@ def test_tiny_suite_writes_report(tmp_path):
     effect = m["filter_effect"]
     assert effect["trajectories"] == 1 and effect["angular_sym"]["mean"] < 0   # the filter removes flips
     assert "## Filter effect (paired by trajectory)" in (out / "report.md").read_text()
+    prov = data["provenance"]
+    assert set(prov["frames"]) == {"truth", "rgb", "depth", "mask", "tactile"}
+    assert prov["runtime"]["packages"]["mujoco"] and "## Provenance" in (out / "report.md").read_text()
 
 
 def test_shipped_suites_load():

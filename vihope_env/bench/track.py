@@ -20,6 +20,7 @@ import numpy as np
 from vihope.filter import PoseFilterConfig, load_filter_config
 from vihope.metrics import clustered_mean_ci95
 from vihope.report import binned_stats, format_difference, markdown_table, plot_binned, plot_series, write_json
+from vihope_env.bench.provenance import provenance_markdown, runtime_info, trajectory_digests
 from vihope_env.bench.rollout import record_trajectories
 from vihope_env.bench.scoring import (FrameErrors, filter_effect, frame_errors, make_method, raw_estimates,
                                       run_on_trajectory, subsample_tactile, trajectory_labels)
@@ -113,7 +114,8 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
                                "filter_config": fcfg.__dict__, "trajectories": len(trajs),
                                "frames": int(sum(len(t.frames) for t in trajs)),
                                "dropped": int(sum(t.dropped for t in trajs)),
-                               "env_step_ms_median": float(np.median(np.concatenate([t.step_ms[1:] for t in trajs])))}
+                               "env_step_ms_median": float(np.median(np.concatenate([t.step_ms[1:] for t in trajs]))),
+                               "provenance": {"frames": trajectory_digests(trajs), "runtime": runtime_info()}}
     per_method_errors: dict[str, dict[str, list[FrameErrors]]] = {}
     bar = tqdm(total=len(methods) * len(trajs), desc="estimating", disable=not progress)
     for name, est in methods.items():
@@ -352,6 +354,8 @@ def render_report(results: dict[str, Any], suite) -> str:
                 for r, s in d.items()]
         lines += ["## Tactile resolution (raw)", "", markdown_table(["Method", "Taxels per side", "Position (cm)",
                                                                      "Angular sym. (deg)"], rows), ""]
+    if "provenance" in results:
+        lines += provenance_markdown(results["provenance"])
     lines += ["Plots: `error_vs_occlusion.png`, `error_vs_tactile_contacts.png`, `error_vs_tactile_budget.png`, "
               "`error_over_time_*.png`. Every number: `results.json`.", ""]
     return "\n".join(lines)
