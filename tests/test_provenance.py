@@ -4,7 +4,7 @@ import dataclasses
 
 import numpy as np
 
-from vihope_env.bench.provenance import provenance_markdown, runtime_info, trajectory_digests
+from vihope_env.bench.provenance import SIMD_FLAGS, provenance_markdown, runtime_info, trajectory_digests
 from vihope_env.bench.rollout import record_trajectories
 from vihope_env.bench.suite import load_suite
 
@@ -62,8 +62,7 @@ def test_runtime_info_names_the_stack():
     assert info["packages"]["mujoco"] == mujoco.__version__
     assert "gl" not in info
     assert isinstance(info["cpu"]["model"], str) and info["cpu"]["model"]
-    assert info["cpu"]["simd"] is None or set(info["cpu"]["simd"]) <= {
-        "sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "amx_tile"}
+    assert info["cpu"]["simd"] is None or set(info["cpu"]["simd"]) <= set(SIMD_FLAGS)
 
 
 def test_report_lines_show_digests_and_a_gl_failure():

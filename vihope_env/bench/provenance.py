@@ -17,14 +17,14 @@ from typing import Any, Iterable
 
 import numpy as np
 
-__all__ = ["trajectory_digests", "runtime_info", "provenance_markdown", "TRACKED_PACKAGES"]
+__all__ = ["trajectory_digests", "runtime_info", "provenance_markdown", "TRACKED_PACKAGES", "SIMD_FLAGS"]
 
 #: Packages whose version can change a run's frames or estimates.
 TRACKED_PACKAGES = ("mujoco", "dm-control", "numpy", "scipy", "torch", "trimesh", "embreex", "PyOpenGL",
                     "gymnasium", "filterpy")
 
 #: CPU flags that change which vector code llvmpipe, numpy and torch run.
-_SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "amx_tile")
+SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "amx_tile")
 
 
 def _update(h: "hashlib._Hash", a: np.ndarray) -> None:
@@ -69,7 +69,7 @@ def _cpu() -> dict[str, Any]:
                     model = value.strip()
                 elif key.strip() == "flags" and flags is None:
                     have = set(value.split())
-                    flags = [f for f in _SIMD_FLAGS if f in have]
+                    flags = [f for f in SIMD_FLAGS if f in have]
                 if model is not None and flags is not None:
                     break
     except OSError:
