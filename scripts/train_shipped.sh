@@ -52,12 +52,12 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 30 --refit-epochs 120 \
              --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/vihope_r13_gan/stage_pose.pt
 # refit_seeds RUN PREFIX "SEEDS" [vihope-train options]: the refit stage alone on RUN's end-to-end snapshot,
-# one run PREFIX_sN per seed N
+# one run PREFIX_sN per seed N, on $REFIT_DATA when set (else $DATA)
 refit_seeds() {
   local run=$1 prefix=$2 seeds=$3 seed
   shift 3
   for seed in $seeds; do
-    vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out "${prefix}_s$seed" "$@" \
+    vihope-train --data "${REFIT_DATA:-$DATA}" --preset default --threads 1 --no-progress --out "${prefix}_s$seed" "$@" \
                  --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 \
                  --refit-epochs 120 --lr-schedule cosine --init-from "$run/stage_e2e.pt" --seed $seed
   done
@@ -81,7 +81,13 @@ ship_five_color_heads() {
 # release 15 (the shipped ViHOPE, session 15): five refit heads on release 13's features that also read the
 # colour grid, voting (release 14, session 14, was `ship_five_heads $R/vihope_r13_e2e $R/vihope_r13_refit
 # vihope_default`: the same vote over five heads without the colour grid; release 13 was seed 2's refit alone)
-ship_five_color_heads $R/vihope_r13_e2e $R/vihope_r15_color vihope_default
+# (release 15 was `ship_five_color_heads $R/vihope_r13_e2e $R/vihope_r15_color vihope_default`, on $DATA.)
+# release 16 (session 17): the same five colour-grid heads on the same features, trained on twice the train
+# trajectories: seeds 120-239 of every object generated beside the default's 0-119 and merged (the network
+# itself has seen the default train split alone; validation and test are the default's)
+vihope-data generate --out data/vihope_extra120 --workers 2 --seed 120 --splits train
+[ -f data/vihope_x2/manifest.json ] || vihope-data merge --out data/vihope_x2 "$DATA" data/vihope_extra120
+REFIT_DATA=data/vihope_x2 ship_five_color_heads $R/vihope_r13_e2e $R/vihope_r16_x2_color vihope_default
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {

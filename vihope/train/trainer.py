@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 
 from vihope.checkpoint import load_checkpoint, model_payload, save_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
+from vihope.data.merge import data_seed
 from vihope.data.targets import complete_voxels
 from vihope.data.shards import write_atomic
 from vihope.models import ModelConfig, build_model
@@ -123,7 +124,7 @@ class Trainer:
         gen = manifest.get("generator_config", {})
         return {"command": self.command, "data_root": str(self.data_root.resolve()),
                 "init_from": self.init_from, "init_modules": self.init_modules,
-                "data_seed": gen.get("seed", gen.get("base_seed")), "generator_config": gen,
+                "data_seed": data_seed(gen), "generator_config": gen,
                 "object_names": self.train_set.object_names, "symmetries": manifest["symmetries"],
                 "train_objects": [self.train_set.object_names[i] for i in self.train_set.object_ids],
                 "train_config": self.train_config.to_dict(), "train_samples": len(self.train_set),

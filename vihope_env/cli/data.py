@@ -1,4 +1,5 @@
-"""``vihope-data generate``: roll scripted in-hand trajectories and write ViHOPE training shards."""
+"""``vihope-data``: ``generate`` rolls scripted in-hand trajectories and writes ViHOPE training shards;
+``merge`` joins dataset folders (e.g. more train seeds generated later) into one."""
 
 from __future__ import annotations
 
@@ -31,7 +32,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma-separated splits to write (e.g. 'test' for the test split alone; the others "
                         "get no trajectories, and each written split has the same seeds and frames as in "
                         "the full dataset)")
+    m = sub.add_parser("merge", help="merge dataset folders with disjoint trajectory seeds into a new folder "
+                                      "(shards hard-linked, not copied)")
+    m.add_argument("--out", required=True, help="new dataset folder")
+    m.add_argument("sources", nargs="+", help="two or more dataset folders (same objects and preprocessing)")
     args = parser.parse_args(argv)
+    if args.command == "merge":
+        return _merge(args)
 
     overrides = {k: v for k, v in dict(objects=tuple(args.objects) if args.objects else None,
                                        base_seed=args.seed,
@@ -49,6 +56,20 @@ def main(argv: list[str] | None = None) -> int:
         config = dataclasses.replace(config, **{f"{s}_trajectories": 0 for s in ("train", "val", "test")
                                                 if s not in splits})
         counts = generate_dataset(args.out, config, workers=args.workers)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        print(f"vihope-data: error: {e}", file=sys.stderr)
+        return 2
+    counts["seconds"] = round(time.perf_counter() - t0, 1)
+    print(json.dumps(counts))
+    return 0
+
+
+def _merge(args: argparse.Namespace) -> int:
+    from vihope.data.merge import merge_datasets
+
+    t0 = time.perf_counter()
+    try:
+        counts = merge_datasets(args.out, args.sources)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"vihope-data: error: {e}", file=sys.stderr)
         return 2
