@@ -8,6 +8,7 @@ import dataclasses
 import json
 import sys
 import time
+from typing import Callable
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,26 +51,27 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(splits) - {"train", "val", "test"})
     if unknown or not splits:
         parser.error(f"--splits: expected a comma-separated subset of train,val,test, got {args.splits!r}")
-    t0 = time.perf_counter()
-    try:
+
+    def generate() -> dict:
         config = dataclasses.replace(GeneratorConfig(), **overrides).scaled(SCALES[args.scale])
         config = dataclasses.replace(config, **{f"{s}_trajectories": 0 for s in ("train", "val", "test")
                                                 if s not in splits})
-        counts = generate_dataset(args.out, config, workers=args.workers)
-    except (ValueError, FileNotFoundError, FileExistsError) as e:
-        print(f"vihope-data: error: {e}", file=sys.stderr)
-        return 2
-    counts["seconds"] = round(time.perf_counter() - t0, 1)
-    print(json.dumps(counts))
-    return 0
+        return generate_dataset(args.out, config, workers=args.workers)
+
+    return _report(generate)
 
 
 def _merge(args: argparse.Namespace) -> int:
     from vihope.data.merge import merge_datasets
 
+    return _report(lambda: merge_datasets(args.out, args.sources))
+
+
+def _report(job: Callable[[], dict]) -> int:
+    """Run ``job``; print its counts (+ seconds) as JSON and return 0, or its error and return 2."""
     t0 = time.perf_counter()
     try:
-        counts = merge_datasets(args.out, args.sources)
+        counts = job()
     except (ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"vihope-data: error: {e}", file=sys.stderr)
         return 2
