@@ -127,3 +127,20 @@ def test_data_seed_of_a_merged_folder(whole: Path, tmp_path: Path) -> None:
     assert data_seed(read_manifest(whole)["generator_config"]) == seed
     assert data_seed(read_manifest(tmp_path / "merged")["generator_config"]) == [seed, seed]
     assert data_seed({}) is None
+
+
+def test_merge_copies_where_hard_links_are_impossible(whole: Path, tmp_path: Path, monkeypatch) -> None:
+    import os
+
+    a, b = _halves(whole, tmp_path)
+
+    def no_links(src, dst):
+        raise OSError("cross-device link")
+
+    monkeypatch.setattr(os, "link", no_links)
+    merge_datasets(tmp_path / "copied", [a, b])
+    merged = tmp_path / "copied"
+    files = [merged / e["file"] for e in read_manifest(merged)["shards"]] + [merged / "objects.npz"]
+    assert all(f.stat().st_nlink == 1 for f in files)                      # copies, not links
+    assert not list(merged.glob(".*.tmp"))
+    assert len(VisuoTactileDataset(merged, "train")) == len(VisuoTactileDataset(whole, "train"))

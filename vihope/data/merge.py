@@ -29,7 +29,7 @@ import numpy as np
 
 from vihope.data.manifest import (MANIFEST_FORMAT_VERSION, MANIFEST_NAME, OBJECTS_NAME, read_manifest,
                                   shard_file_name, write_json_atomic)
-from vihope.data.shards import SPLITS, file_sha256
+from vihope.data.shards import SPLITS, file_sha256, write_atomic
 from vihope.data.splits import check_disjoint_seeds
 
 __all__ = ["merge_datasets", "data_seed"]
@@ -131,10 +131,9 @@ def _check_seeds(roots: list[Path], manifests: list[dict]) -> None:
 
 
 def _place(src: Path, dst: Path) -> None:
-    """Hard-link ``src`` to ``dst`` (copy through a temporary name where links are impossible)."""
+    """Hard-link ``src`` to ``dst``; where links are impossible, copy it atomically (:func:`write_atomic`)."""
     try:
         os.link(src, dst)
     except OSError:
-        tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-        shutil.copyfile(src, tmp)
-        os.replace(tmp, dst)
+        with open(src, "rb") as fh:
+            write_atomic(dst, lambda f: shutil.copyfileobj(fh, f))
