@@ -10,7 +10,7 @@ import torch
 from vihope.checkpoint import load_checkpoint, load_model, model_payload, save_checkpoint
 from vihope.cli.ensemble import main as ensemble_main
 from vihope.data.synthetic import render_frame, synthetic_objects
-from vihope.ensemble import merge_head_members
+from vihope.ensemble import extract_head_member, merge_head_members
 from vihope.estimator import ViHOPE
 from vihope.geometry import quat_from_axis_angle
 from vihope.metrics import angular_error_deg
@@ -171,6 +171,38 @@ def test_ensemble_cli_writes_a_loadable_file_and_reports_errors(tmp_path, capsys
     assert ensemble_main(["--out", str(tmp_path / "bad.pt"), str(tmp_path / "m1.pt")]) == 2
     assert "vihope-ensemble: an ensemble needs 2..16" in capsys.readouterr().err
     assert not (tmp_path / "bad.pt").exists()
+
+
+def test_extract_gives_back_the_member_the_merge_took(tmp_path):
+    members = [_refit_like(tmp_path / f"m{s}.pt", s) for s in (1, 2, 3)]
+    save_checkpoint(tmp_path / "ens.pt", merge_head_members([tmp_path / f"m{s}.pt" for s in (1, 2, 3)]))
+    assert ensemble_main(["--extract", "1", "--out", str(tmp_path / "one.pt"), str(tmp_path / "ens.pt")]) == 0
+    model, config, _, meta = load_model(tmp_path / "one.pt")
+    assert config.head_members == 1
+    assert meta["command"] == "refit --seed 2" and meta["extracted_from"]["member"] == 1
+    assert meta["extract_command"].startswith("vihope-ensemble --extract 1")
+    batch = ViHOPE(model, config, PC)._batch([_frame()])
+    with torch.no_grad():
+        out, want = model(batch, decode=False), members[1](batch, decode=False)
+    torch.testing.assert_close(out["position"], want["position"])
+    torch.testing.assert_close(out["quaternion"], want["quaternion"])
+    # the extracted member merges again with the others into the same ensemble
+    again = merge_head_members([tmp_path / "m1.pt", tmp_path / "one.pt", tmp_path / "m3.pt"])
+    for k, v in load_checkpoint(tmp_path / "ens.pt")["state_dict"].items():
+        torch.testing.assert_close(again["state_dict"][k], v)
+
+
+def test_extract_rejects_a_single_head_and_a_bad_index(tmp_path, capsys):
+    _refit_like(tmp_path / "a.pt", 1)
+    save_checkpoint(tmp_path / "ens.pt", merge_head_members([tmp_path / "a.pt", tmp_path / "a.pt"]))
+    with pytest.raises(ValueError, match="not a pose-head ensemble"):
+        extract_head_member(tmp_path / "a.pt", 0)
+    with pytest.raises(ValueError, match=r"integer in \[0, 2\).*got 2"):
+        extract_head_member(tmp_path / "ens.pt", 2)
+    assert ensemble_main(["--extract", "0", "--out", str(tmp_path / "x.pt"), str(tmp_path / "ens.pt"),
+                          str(tmp_path / "a.pt")]) == 2
+    assert "--extract takes one ensemble checkpoint, got 2" in capsys.readouterr().err
+    assert not (tmp_path / "x.pt").exists()
 
 
 def test_trainer_refuses_to_train_an_ensemble(tmp_path):

@@ -4,7 +4,8 @@ The members must be one network with different pose heads: the same model and pr
 configs (one rotation hypothesis, not themselves ensembles) and equal weights everywhere outside
 ``heads.*`` — what refit runs of one snapshot with different ``--seed`` values give. The merged
 model (``ModelConfig.head_members = K``) averages the members' outputs
-(:mod:`vihope.models.head_ensemble`).
+(:mod:`vihope.models.head_ensemble`). :func:`extract_head_member` takes one member back out (to
+score it alone, or to warm-start a training run from it).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from vihope.checkpoint import load_model_payload, resolve_checkpoint
 from vihope.models import ModelConfig, build_model
 from vihope.models.config import MAX_HEAD_MEMBERS
 
-__all__ = ["merge_head_members"]
+__all__ = ["merge_head_members", "extract_head_member"]
 
 _HEADS = "heads."
 
@@ -82,4 +83,42 @@ def merge_head_members(paths: Sequence[str | os.PathLike], inlier_deg: float = 9
     metadata = {k: v for k, v in first.get("metadata", {}).items() if k not in _RUN_KEYS}
     metadata.update(command=command, ensemble_members=members_meta)
     return {"model_config": merged.to_dict(), "preprocess_config": first["preprocess_config"], "state_dict": state,
+            "metadata": metadata}
+
+
+def extract_head_member(path: str | os.PathLike, index: int, command: str | None = None) -> dict[str, Any]:
+    """The single-head model payload of member ``index`` of the ensemble checkpoint ``path``: the
+    shared network with that member's pose heads (``ModelConfig.head_members = 1``), the metadata of
+    the ensemble with that member's run (command, warm start, training config, final metrics) put back
+    at the top level, and ``extracted_from = {"checkpoint": path, "member": index}``.
+
+    Raises:
+        ValueError: ``path`` is not an ensemble (``head_members`` < 2), or ``index`` is outside
+            ``[0, head_members)``.
+        FileNotFoundError: no such checkpoint.
+    """
+    payload = load_model_payload(resolve_checkpoint(path))
+    config = ModelConfig.from_dict(payload["model_config"])
+    if config.head_members < 2:
+        raise ValueError(f"checkpoint {path} is not a pose-head ensemble (head_members={config.head_members}); "
+                         "there is no member to extract")
+    if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < config.head_members:
+        raise ValueError(f"member index must be an integer in [0, {config.head_members}) for {path}, got {index!r}")
+    prefix = f"{_HEADS}members.{index}."
+    state = {}
+    for k, v in payload["state_dict"].items():
+        if k.startswith(prefix):
+            state[_HEADS + k[len(prefix):]] = v
+        elif not k.startswith(_HEADS):
+            state[k] = v
+    single = ModelConfig.from_dict({**config.to_dict(), "head_members": 1})
+    build_model(single).load_state_dict(state)     # strict: the member's weights fit a one-head model
+    metadata = {k: v for k, v in payload.get("metadata", {}).items() if k != "ensemble_members"}
+    members = payload.get("metadata", {}).get("ensemble_members", [])
+    if index < len(members):
+        metadata.update({k: v for k, v in members[index].items() if k != "checkpoint"})
+    metadata["extracted_from"] = {"checkpoint": os.fspath(path), "member": index}
+    if command is not None:
+        metadata["extract_command"] = command
+    return {"model_config": single.to_dict(), "preprocess_config": payload["preprocess_config"], "state_dict": state,
             "metadata": metadata}
