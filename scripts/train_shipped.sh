@@ -88,6 +88,14 @@ ship_five_color_heads() {
 vihope-data generate --out data/vihope_extra120 --workers 2 --seed 120 --splits train
 [ -f data/vihope_x2/manifest.json ] || vihope-data merge --out data/vihope_x2 "$DATA" data/vihope_extra120
 REFIT_DATA=data/vihope_x2 ship_five_color_heads $R/vihope_r13_e2e $R/vihope_r16_x2_color vihope_default
+# release 17 (session 18): the end-to-end stage again, now on data/vihope_x2 (24 epochs at 2e-4, --alpha-e2e 300),
+# from release 16's seed-0 member (release 13's network and one colour-grid head), then the run's own refit (seed 0)
+# and three more refit seeds on its end-to-end snapshot, all on data/vihope_x2; four colour-grid heads voting
+vihope-train --data data/vihope_x2 --preset default --threads 2 --no-progress --out $R/vihope_r17_e2e_x2 --image-pose-head \
+             --color-grid 4 --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 24 --refit-epochs 120 \
+             --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/vihope_r16_x2_color_s0/model.pt --seed 0
+REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r17_x2_color "1 2 3" --color-grid 4
+vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r17_e2e_x2/model.pt $R/vihope_r17_x2_color_s{1,2,3}/model.pt
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
