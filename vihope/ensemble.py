@@ -113,7 +113,8 @@ def extract_head_member(path: str | os.PathLike, index: int, command: str | None
             state[k] = v
     single = ModelConfig.from_dict({**config.to_dict(), "head_members": 1})
     build_model(single).load_state_dict(state)     # strict: the member's weights fit a one-head model
-    metadata = {k: v for k, v in payload.get("metadata", {}).items() if k != "ensemble_members"}
+    # the ensemble's own run keys (its merge command) do not describe the member: the member's replace them
+    metadata = {k: v for k, v in payload.get("metadata", {}).items() if k != "ensemble_members" and k not in _RUN_KEYS}
     members = payload.get("metadata", {}).get("ensemble_members", [])
     if index < len(members):
         metadata.update({k: v for k, v in members[index].items() if k != "checkpoint"})
