@@ -32,7 +32,7 @@ from vihope.preprocess import PreprocessConfig
 from vihope.symmetry import Symmetry
 
 __all__ = ["MANIFEST_FORMAT_VERSION", "MANIFEST_NAME", "OBJECTS_NAME", "DatasetWriter", "read_manifest",
-           "write_objects", "read_objects", "write_json_atomic", "shard_file_name"]
+           "write_objects", "read_objects", "write_json_atomic", "shard_file_name", "shard_is_intact"]
 
 MANIFEST_FORMAT_VERSION = 1
 MANIFEST_NAME = "manifest.json"
@@ -43,6 +43,12 @@ _LOCK_NAME = ".manifest.lock"
 def shard_file_name(split: str, index: int) -> str:
     """Conventional shard file name, e.g. ``train_00012.npz``."""
     return f"{split}_{int(index):05d}.npz"
+
+
+def shard_is_intact(root: str | os.PathLike, entry: Mapping) -> bool:
+    """True when the shard of manifest ``entry`` exists under ``root`` and its bytes match the entry's checksum."""
+    path = Path(root) / entry["file"]
+    return path.is_file() and file_sha256(path) == entry["sha256"]
 
 
 def write_json_atomic(path: Path, obj: object) -> None:
@@ -171,8 +177,7 @@ class DatasetWriter:
         """True when ``shard_file`` is listed in the manifest and (``verify``) its bytes match the checksum."""
         for entry in self.complete_shards():
             if entry["file"] == shard_file:
-                path = self.root / shard_file
-                return path.is_file() and (not verify or file_sha256(path) == entry["sha256"])
+                return shard_is_intact(self.root, entry) if verify else (self.root / shard_file).is_file()
         return False
 
     def write_shard(self, shard_file: str, arrays: Mapping[str, object]) -> dict:

@@ -28,7 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from vihope.data.manifest import (MANIFEST_FORMAT_VERSION, MANIFEST_NAME, OBJECTS_NAME, read_manifest,
-                                  shard_file_name, write_json_atomic)
+                                  shard_file_name, shard_is_intact, write_json_atomic)
 from vihope.data.shards import SPLITS, file_sha256, write_atomic
 from vihope.data.splits import check_disjoint_seeds
 
@@ -70,7 +70,7 @@ def merge_datasets(out: str | os.PathLike, sources: Sequence[str | os.PathLike])
     for root, manifest in zip(roots, manifests):
         for entry in sorted(manifest["shards"], key=lambda e: (SPLITS.index(e["split"]), e["file"])):
             src = root / entry["file"]
-            if not src.is_file() or file_sha256(src) != entry["sha256"]:
+            if not shard_is_intact(root, entry):
                 raise ValueError(f"shard {src} is missing or does not match its checksum in {root / MANIFEST_NAME}; "
                                  "resume that source's generation first (vihope-data generate with its settings)")
             name = shard_file_name(entry["split"], index[entry["split"]])
