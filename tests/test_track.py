@@ -169,6 +169,30 @@ def test_sweeps_on_a_subset_of_trajectories(tmp_path):
             load_suite(str(path))
 
 
+def test_no_sweeps_runs_the_main_table_alone(tmp_path, capsys):
+    """``--no-sweeps`` (``sweeps=False``) keeps the main table as the full run has it, at the suite's
+    first tactile resolution, and runs neither sweep; the report has no sweep section."""
+    from vihope_env.bench.track import run_track
+    from vihope_env.cli.bench import main
+
+    text = SWEEP[:SWEEP.index("[[methods]]")] + '[[methods]]\nname = "ICP"\nkind = "icp"\n'
+    path = tmp_path / "icp.toml"
+    path.write_text(text)
+    full = run_track(str(path), tmp_path / "full", progress=False)
+    assert full["tactile_budget_sweep"] and full["tactile_resolution_sweep"]
+    assert main(["track", "--suite", str(path), "--out", str(tmp_path / "main"), "--no-progress", "--no-sweeps"]) == 0
+    alone = json.loads((tmp_path / "main" / "results.json").read_text())
+    assert alone["tactile_budget_sweep"] == {} and alone["tactile_resolution_sweep"] == {}
+    assert alone["frames"] == full["frames"]
+    full = json.loads((tmp_path / "full" / "results.json").read_text())
+    for filt in ("raw", "filtered"):
+        assert alone["methods"]["ICP"][filt]["angular_sym"] == full["methods"]["ICP"][filt]["angular_sym"]
+    report = (tmp_path / "main" / "report.md").read_text()
+    assert "--no-sweeps`" in report
+    assert "## Tactile point budget" not in report and "## Tactile point budget" in (tmp_path / "full" / "report.md").read_text()
+    assert "| ICP | raw |" in capsys.readouterr().out
+
+
 def test_a_method_can_bring_its_own_filter_config(tmp_path):
     """A method's ``filter_config`` drives its filtered run alone: two identical oracles, one with a
     filter that never gates (so it follows every flip), give the same raw errors and different

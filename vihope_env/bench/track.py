@@ -75,17 +75,22 @@ def _method_filter_path(spec) -> str:
 
 
 def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | None = None,
-              progress: bool = True) -> dict[str, Any]:
+              progress: bool = True, sweeps: bool = True) -> dict[str, Any]:
     """Run the suite and write the report folder; returns the results dict (also in results.json).
 
     ``filter_config_path``: the JSON of PoseFilterConfig fields every method's filtered run uses,
     unless the method names its own ``filter_config`` in the suite (None = PoseFilterConfig defaults).
+    ``sweeps=False`` runs the main table alone: the suite's first tactile resolution and no
+    tactile-budget sweep (on the standard and full suites the sweeps cost several times the table).
     """
     from tqdm import tqdm
 
     from vihope_env.sim import SimConfig
 
     suite = load_suite(suite_name)
+    if not sweeps:
+        suite = dataclasses.replace(suite, tactile_resolutions=suite.tactile_resolutions[:1],
+                                    tactile_point_budgets=())
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -159,6 +164,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
         results["methods"][name] = entry
     in_sweep = _sweep_indices(trajs, suite.sweep_trajectories)
     results["sweep_trajectories"] = len(in_sweep)
+    results["sweeps"] = sweeps
     sweep_trajs = [trajs[i] for i in in_sweep]
     sweep_raw = {name: [errs["raw"][i] for i in in_sweep] for name, errs in per_method_errors.items()}
     bar = tqdm(total=_sweep_size(suite, methods, sweep_trajs), desc="sweeps", disable=not progress)
@@ -279,7 +285,8 @@ def _plots(out: Path, occ_series, tac_series, results, per_method_errors, trajs,
 def render_report(results: dict[str, Any], suite) -> str:
     """The Markdown report of :func:`run_track` results."""
     lines = [f"# Tracking benchmark: suite `{suite.name}`", "", suite.description, "",
-             f"Command: `vihope-bench track --suite {suite.name}`  ",
+             f"Command: `vihope-bench track --suite {suite.name}"
+             f"{'' if results.get('sweeps', True) else ' --no-sweeps'}`  ",
              f"{results['trajectories']} held-out trajectories ({suite.seed_split} seeds), {results['frames']} frames, "
              f"{results['dropped']} dropped; objects: {', '.join(suite.objects)}; tactile {suite.tactile_resolutions[0]}x"
              f"{suite.tactile_resolutions[0]}; "
@@ -387,6 +394,8 @@ def add_track_command(sub) -> None:
     p.add_argument("--out", default=None, help="report folder (default runs/track_<suite>)")
     p.add_argument("--filter-config", default=None, help="JSON of PoseFilterConfig fields (tuned on val)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-sweeps", action="store_true",
+                   help="the main table alone: the suite's first tactile resolution, no tactile-budget sweep")
 
     def _run(args: argparse.Namespace) -> int:
         out = args.out or f"runs/track_{Path(args.suite).stem}"
@@ -397,7 +406,7 @@ def add_track_command(sub) -> None:
                 filter_cfg = str(resource_path("assets", "filter/pose_filter_tuned.json"))
             except FileNotFoundError:
                 filter_cfg = None
-        results = run_track(args.suite, out, filter_cfg, progress=not args.no_progress)
+        results = run_track(args.suite, out, filter_cfg, progress=not args.no_progress, sweeps=not args.no_sweeps)
         report = (Path(out) / "report.md").read_text()
         print(report)
         print(f"report: {Path(out) / 'report.md'}  plots + results.json in {out}/", file=sys.stderr)
