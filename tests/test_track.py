@@ -293,7 +293,8 @@ def test_tracking_summary_reports_no_interval_from_two_trajectories():
     import numpy as np
 
     from vihope_env.bench.scoring import FrameErrors
-    from vihope_env.bench.track import _mc, _summary_of
+    from vihope_env.bench.track import _summary_of
+    from vihope_env.bench.track_report import _mc
 
     def errs(ang, n=5):
         v = np.full(n, float(ang))
