@@ -54,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="in ViHOPE's refit stage z-score only mu^p, sigma^p, not the frozen latents and image feature")
     p.add_argument("--no-feature-cache", action="store_true",
                    help="run the pose stage on the full network each step instead of on cached frozen head inputs")
+    p.add_argument("--feature-cache-dir", default=None,
+                   help="share the heads-only stages' frozen-input caches through this folder: refit runs of one "
+                        "snapshot (several --seed values) compute them once (results unchanged)")
     p.add_argument("--image-pose-head", action="store_true",
                    help="ViHOPE with the auxiliary image rotation head that the image stage (--image-epochs) trains")
     p.add_argument("--rotation-hypotheses", type=int, default=1,
@@ -115,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
                           command="vihope-train " + " ".join(argv if argv is not None else sys.argv[1:]),
                           progress=not args.no_progress, threads=args.threads, init_from=args.init_from,
                           init_modules=None if args.init_modules is None else
-                          [m.strip() for m in args.init_modules.split(",") if m.strip()])
+                          [m.strip() for m in args.init_modules.split(",") if m.strip()],
+                          feature_cache_dir=args.feature_cache_dir)
         if args.init_from is not None:
             ws = trainer.warm_start
             print(f"warm start from {args.init_from}: {len(ws['loaded'])} tensors loaded, "

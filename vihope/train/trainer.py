@@ -35,6 +35,7 @@ from vihope.data.shards import write_atomic
 from vihope.models import ModelConfig, build_model
 from vihope.train.augment import augment_images
 from vihope.train.config import TrainConfig, stage_lr
+from vihope.train.cache_store import cached_features, feature_cache_key
 from vihope.train.feature_cache import (HeadFeatureCache, cached_pose_step, head_feature_cache, supports_feature_cache,
                                         validate_cached)
 from vihope.train.head_stats import set_head_input_statistics
@@ -74,8 +75,10 @@ class Trainer:
     def __init__(self, model_config: ModelConfig, train_config: TrainConfig, data_root: str | os.PathLike,
                  out_dir: str | os.PathLike, objects: Iterable[str | int] | None = None, command: str | None = None,
                  progress: bool = True, threads: int | None = None, init_from: str | os.PathLike | None = None,
-                 init_modules: Sequence[str] | None = None) -> None:
+                 init_modules: Sequence[str] | None = None, feature_cache_dir: str | os.PathLike | None = None) -> None:
         self.model_config, self.train_config = model_config, train_config
+        # where the heads-only stages' input caches are shared between runs (vihope.train.cache_store)
+        self.feature_cache_dir = None if feature_cache_dir is None else Path(feature_cache_dir)
         self.data_root, self.out_dir = Path(data_root), Path(out_dir)
         self.objects = None if objects is None else list(objects)
         self.command = command if command is not None else " ".join(sys.argv)
@@ -242,7 +245,7 @@ class Trainer:
 
         The train cache holds the split and ``roll_copies`` rolled copies of it, their angles drawn
         from a generator of the stage's own (so a resumed stage rebuilds the same cache)."""
-        train = head_feature_cache(self.model, self.train_set)
+        train = self._stored_cache(self.train_set, None)
         if self.train_config.roll_copies > 0:
             g = torch.Generator().manual_seed(self.train_config.seed + _ROLL_CACHE_SEED + stage_index)
             copies = [head_feature_cache(self.model, self.train_set, transform=lambda b: self._rolled(_without_targets(b), g))
@@ -250,10 +253,18 @@ class Trainer:
             train = HeadFeatureCache.concat([train, *copies])
         if self.val_set is None:
             return train, None, {}
-        val = head_feature_cache(self.model, self.val_set, max_samples=self.train_config.val_samples)
+        val = self._stored_cache(self.val_set, self.train_config.val_samples)
         shape = {k: v for k, v in validate(self.model, self.val_set, max_samples=self.train_config.val_samples).items()
                  if k in ("val_iou", "val_cd")}
         return train, val, shape
+
+    def _stored_cache(self, dataset: VisuoTactileDataset, max_samples: int | None) -> HeadFeatureCache:
+        """``head_feature_cache`` of ``dataset``, through the shared store when ``feature_cache_dir`` is set."""
+        compute = lambda: head_feature_cache(self.model, dataset, max_samples=max_samples)  # noqa: E731
+        if self.feature_cache_dir is None:
+            return compute()
+        key = feature_cache_key(self.model, self.model_config, dataset, max_samples)
+        return cached_features(self.feature_cache_dir, key, compute)
 
     def run(self, resume: bool = False, stop_after: int | None = None) -> dict:
         """Train all stages (continuing from ``checkpoint.pt`` when ``resume``); returns the last log row.
