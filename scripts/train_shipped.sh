@@ -52,12 +52,14 @@ vihope-train --data "$DATA" --preset default --threads 1 --no-progress --out $R/
              --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 30 --refit-epochs 120 \
              --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/vihope_r13_gan/stage_pose.pt
 # refit_seeds RUN PREFIX "SEEDS" [vihope-train options]: the refit stage alone on RUN's end-to-end snapshot,
-# one run PREFIX_sN per seed N, on $REFIT_DATA when set (else $DATA)
+# one run PREFIX_sN per seed N, on $REFIT_DATA when set (else $DATA); the seeds share the frozen-input caches
+# through $R/feature_cache (computed by the first seed, read by the others; results unchanged)
 refit_seeds() {
   local run=$1 prefix=$2 seeds=$3 seed
   shift 3
   for seed in $seeds; do
     vihope-train --data "${REFIT_DATA:-$DATA}" --preset default --threads 1 --no-progress --out "${prefix}_s$seed" "$@" \
+                 --feature-cache-dir $R/feature_cache \
                  --image-pose-head --ae-epochs 0 --image-epochs 0 --gan-epochs 0 --pose-epochs 0 --e2e-epochs 0 \
                  --refit-epochs 120 --lr-schedule cosine --init-from "$run/stage_e2e.pt" --seed $seed
   done
