@@ -38,7 +38,7 @@ from typing import BinaryIO, Callable, Mapping
 import numpy as np
 
 __all__ = ["SHARD_FORMAT_VERSION", "REQUIRED_KEYS", "SPLITS", "write_shard", "read_shard",
-           "validate_shard_arrays", "file_sha256", "temp_path_for", "fsync_dir"]
+           "validate_shard_arrays", "file_sha256", "arrays_sha256", "temp_path_for", "fsync_dir"]
 
 SHARD_FORMAT_VERSION = 1
 SPLITS = ("train", "val", "test")
@@ -102,7 +102,8 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def _checksum(arrays: Mapping[str, np.ndarray]) -> str:
+def arrays_sha256(arrays: Mapping[str, np.ndarray]) -> str:
+    """SHA-256 hex digest of named arrays: each name, dtype, shape and bytes, in name order."""
     h = hashlib.sha256()
     for key in sorted(arrays):
         a = np.ascontiguousarray(arrays[key])
@@ -187,7 +188,7 @@ def write_shard(path: str | os.PathLike, arrays: Mapping[str, object]) -> None:
     payload = dict(data)
     payload["split"] = np.array(split)
     payload["__format_version__"] = np.array(SHARD_FORMAT_VERSION, dtype=np.int64)
-    payload["__checksum__"] = np.array(_checksum({**data, "split": payload["split"]}))
+    payload["__checksum__"] = np.array(arrays_sha256({**data, "split": payload["split"]}))
     write_atomic(path, lambda f: np.savez_compressed(f, **payload))
 
 
@@ -219,7 +220,7 @@ def read_shard(path: str | os.PathLike) -> dict[str, np.ndarray]:
         raise ValueError(f"shard {path} has format version {version}, this code reads version "
                          f"{SHARD_FORMAT_VERSION}; regenerate the dataset with this version")
     stored = str(loaded.pop("__checksum__"))
-    if _checksum(loaded) != stored:
+    if arrays_sha256(loaded) != stored:
         raise ValueError(f"shard {path} failed its checksum (corrupted contents); delete it and re-run the generator")
     out: dict[str, np.ndarray] = dict(loaded)
     out["split"] = str(loaded["split"])  # type: ignore[assignment]

@@ -24,11 +24,11 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Callable
 
-import torch
 from torch import nn
 
 from vihope.checkpoint import load_checkpoint, save_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
+from vihope.data.shards import arrays_sha256
 from vihope.train.feature_cache import HeadFeatureCache
 
 __all__ = ["feature_cache_key", "cached_features"]
@@ -37,32 +37,23 @@ _KIND = "head_feature_cache"
 _KEY_VERSION = b"vihope-head-feature-cache-v1"
 
 
-def _hash_tensor(h: "hashlib._Hash", t: torch.Tensor) -> None:
-    t = t.detach().cpu().contiguous()
-    h.update(f"{t.dtype}{tuple(t.shape)}".encode())
-    h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
-
-
 def feature_cache_key(model: nn.Module, model_config: object, dataset: VisuoTactileDataset,
-                      max_samples: int | None, extra: str = "") -> str:
+                      max_samples: int | None) -> str:
     """Hex SHA-256 naming the head inputs ``model`` gives for ``dataset`` (first ``max_samples``).
 
     ``model_config``: its repr enters the key (it decides what the head inputs are, e.g. the colour
-    grid). ``extra``: anything else the caller's inputs depend on (an augmentation's settings).
+    grid).
     """
-    h = hashlib.sha256(_KEY_VERSION)
-    h.update(repr(model_config).encode())
-    for name, tensor in sorted(model.state_dict().items()):
-        if not name.startswith("heads."):
-            h.update(name.encode())
-            _hash_tensor(h, tensor)
+    frozen = {name: t.detach().cpu().numpy() for name, t in model.state_dict().items() if not name.startswith("heads.")}
     shards = [(e["file"], e.get("sha256")) for e in dataset.manifest["shards"] if e["split"] == dataset.split]
-    h.update(json.dumps({"split": dataset.split, "shards": shards, "objects": list(map(int, dataset.object_ids)),
-                         "use_depth": dataset.use_depth, "use_tactile": dataset.use_tactile,
-                         "voxel": repr(dataset.voxel), "n": len(dataset), "max_samples": max_samples,
-                         "extra": extra}, sort_keys=True).encode())
-    for key in ("pose", "object_id"):
-        _hash_tensor(h, dataset.data[key])
+    described = json.dumps({"config": repr(model_config), "split": dataset.split, "shards": shards,
+                            "objects": list(map(int, dataset.object_ids)), "use_depth": dataset.use_depth,
+                            "use_tactile": dataset.use_tactile, "voxel": repr(dataset.voxel), "n": len(dataset),
+                            "max_samples": max_samples}, sort_keys=True)
+    frames = {key: dataset.data[key].numpy() for key in ("pose", "object_id")}
+    h = hashlib.sha256(_KEY_VERSION)
+    for part in (described, arrays_sha256(frozen), arrays_sha256(frames)):
+        h.update(part.encode())
     return h.hexdigest()
 
 
