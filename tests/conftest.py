@@ -1,4 +1,4 @@
-"""Shared pytest setup: headless GL before mujoco is imported, and the --runslow flag."""
+"""Shared pytest setup: headless GL before mujoco is imported, the --runslow flag, and a small synthetic dataset."""
 
 import pytest
 
@@ -18,3 +18,13 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip_slow)
+
+
+@pytest.fixture(scope="session")
+def synthetic_root(tmp_path_factory):
+    """A small synthetic dataset (3 train, 1 val, 1 test trajectories of 4 frames an object), built once
+    per session. Read-only: a test that damages a dataset copies it first."""
+    from vihope.data.synthetic import make_synthetic_dataset
+
+    return make_synthetic_dataset(tmp_path_factory.mktemp("syn"), {"train": 3, "val": 1, "test": 1},
+                                  frames_per_trajectory=4)

@@ -15,7 +15,7 @@ import vihope
 from vihope.data import DatasetWriter, read_manifest, read_shard, shard_file_name, write_shard
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.splits import check_disjoint_seeds, held_out_object_split, trajectory_seeds
-from vihope.data.synthetic import make_synthetic_dataset, synthetic_objects
+from vihope.data.synthetic import synthetic_objects
 from vihope.geometry import transform_points
 from vihope.preprocess import PreprocessConfig
 from vihope.voxels import VoxelConfig, voxelize
@@ -34,12 +34,6 @@ def _arrays(n: int = 4, split: str = "train", seed: int = 0) -> dict:
             "object_id": np.zeros(n, np.int32), "occlusion": np.zeros(n, np.float32),
             "n_tactile": np.full(n, 3, np.int32), "traj_seed": np.arange(n, dtype=np.int64) + seed * 100,
             "frame_index": np.arange(n, dtype=np.int32), "split": split}
-
-
-@pytest.fixture(scope="module")
-def synthetic_root(tmp_path_factory):
-    return make_synthetic_dataset(tmp_path_factory.mktemp("syn"), {"train": 3, "val": 1, "test": 1},
-                                  frames_per_trajectory=4)
 
 
 def test_shard_round_trip_and_extra_keys(tmp_path):

@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.data.synthetic import make_synthetic_dataset
 from vihope.models import ModelConfig, build_model
 from vihope.train import TrainConfig, Trainer
 from vihope.train.config import stage_lr
@@ -18,14 +17,8 @@ from vihope.train.stages import Stage, configure_stage, train_step
 NO_AUG = TrainConfig(batch_size=8, augment=False)
 
 
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return make_synthetic_dataset(tmp_path_factory.mktemp("syn_cache"), {"train": 3, "val": 1, "test": 1},
-                                  frames_per_trajectory=4)
-
-
-def test_cached_features_are_the_heads_inputs(root):
-    ds = VisuoTactileDataset(root, "train")
+def test_cached_features_are_the_heads_inputs(synthetic_root):
+    ds = VisuoTactileDataset(synthetic_root, "train")
     model = build_model(ModelConfig(), seed=0)
     model.train()
     cache = head_feature_cache(model, ds, batch_size=5)
@@ -42,8 +35,8 @@ def test_cached_features_are_the_heads_inputs(root):
     assert len(head_feature_cache(model, ds, max_samples=4)) == 4
 
 
-def test_cached_step_matches_the_uncached_pose_step(root):
-    ds = VisuoTactileDataset(root, "train")
+def test_cached_step_matches_the_uncached_pose_step(synthetic_root):
+    ds = VisuoTactileDataset(synthetic_root, "train")
     idx = torch.arange(8)
     results = []
     for cached in (False, True):
@@ -63,30 +56,30 @@ def test_cached_step_matches_the_uncached_pose_step(root):
         torch.testing.assert_close(w_fast[k], w_plain[k], rtol=0, atol=1e-4)   # a tenth of one Adam step
 
 
-def test_cached_pose_stage_learns_and_keeps_shape_metrics(root, tmp_path):
+def test_cached_pose_stage_learns_and_keeps_shape_metrics(synthetic_root, tmp_path):
     tc = TrainConfig(ae_epochs=2, gan_epochs=1, pose_epochs=6, e2e_epochs=0, batch_size=8, samples_per_epoch=48,
                      val_samples=8, lr_schedule="cosine")
-    trainer = Trainer(ModelConfig(), tc, root, tmp_path / "run", progress=False, threads=1)
+    trainer = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "run", progress=False, threads=1)
     trainer.run()
     pose = [r for r in trainer.history if r["stage"] == "pose"]
     assert len(pose) == 6 and pose[-1]["point"] < pose[0]["point"]
     assert len({r["val_iou"] for r in pose}) == 1                     # completion is frozen in this stage
     assert [r["lr"] for r in pose] == pytest.approx([stage_lr(1e-3, e, 6, "cosine") for e in range(6)])
     # the logged validation equals a full validation pass of the trained model
-    val = VisuoTactileDataset(root, "val").evenly_spaced(8)      # val_samples, spread over the split
+    val = VisuoTactileDataset(synthetic_root, "val").evenly_spaced(8)      # val_samples, spread over the split
     cache = head_feature_cache(trainer.model, val)
     assert validate_cached(trainer.model, cache, val.library)["val_position_cm"] == \
         pytest.approx(pose[-1]["val_position_cm"], rel=1e-6)
 
 
-def test_cached_pose_stage_resumes_bit_for_bit(root, tmp_path):
+def test_cached_pose_stage_resumes_bit_for_bit(synthetic_root, tmp_path):
     tc = TrainConfig(ae_epochs=1, gan_epochs=0, pose_epochs=3, e2e_epochs=0, batch_size=8, samples_per_epoch=16,
                      val_samples=8, lr_schedule="cosine")
-    full = Trainer(ModelConfig(no_shape_completion=True), tc, root, tmp_path / "full", progress=False)
+    full = Trainer(ModelConfig(no_shape_completion=True), tc, synthetic_root, tmp_path / "full", progress=False)
     full.run()
-    part = Trainer(ModelConfig(no_shape_completion=True), tc, root, tmp_path / "part", progress=False)
+    part = Trainer(ModelConfig(no_shape_completion=True), tc, synthetic_root, tmp_path / "part", progress=False)
     part.run(stop_after=2)
-    resumed = Trainer(ModelConfig(no_shape_completion=True), tc, root, tmp_path / "part", progress=False)
+    resumed = Trainer(ModelConfig(no_shape_completion=True), tc, synthetic_root, tmp_path / "part", progress=False)
     resumed.run(resume=True)
     for (k, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
         assert torch.equal(a, b), k
@@ -106,14 +99,14 @@ def test_baselines_have_no_cache_and_config_checks():
     assert stage_lr(0.1, 9, 10, "cosine") == pytest.approx(0.1 * 0.5 * (1 + math.cos(math.pi * 0.9)))
 
 
-def test_a_run_from_before_the_new_fields_resumes(root, tmp_path):
+def test_a_run_from_before_the_new_fields_resumes(synthetic_root, tmp_path):
     import json
 
     from vihope.checkpoint import load_checkpoint, save_checkpoint
 
     tc = TrainConfig(ae_epochs=2, gan_epochs=0, pose_epochs=0, e2e_epochs=0, batch_size=8, samples_per_epoch=16,
                      val_samples=8)
-    Trainer(ModelConfig(no_shape_completion=True), tc, root, tmp_path / "old", progress=False).run(stop_after=1)
+    Trainer(ModelConfig(no_shape_completion=True), tc, synthetic_root, tmp_path / "old", progress=False).run(stop_after=1)
     path = tmp_path / "old" / "checkpoint.pt"
     payload = load_checkpoint(path)
     identity = json.loads(payload["train_state"]["identity"])
@@ -121,6 +114,6 @@ def test_a_run_from_before_the_new_fields_resumes(root, tmp_path):
         del identity["train_config"][key]
     payload["train_state"]["identity"] = json.dumps(identity)
     save_checkpoint(path, payload)
-    resumed = Trainer(ModelConfig(no_shape_completion=True), tc, root, tmp_path / "old", progress=False)
+    resumed = Trainer(ModelConfig(no_shape_completion=True), tc, synthetic_root, tmp_path / "old", progress=False)
     resumed.run(resume=True)
     assert len(resumed.history) == 2

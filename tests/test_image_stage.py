@@ -6,16 +6,9 @@ import torch
 
 from vihope.cli.train import main as train_main
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.data.synthetic import make_synthetic_dataset
 from vihope.models import ModelConfig, build_model
 from vihope.train import TrainConfig, Trainer, plan_stages
 from vihope.train.stages import Stage, configure_stage, train_step
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return make_synthetic_dataset(tmp_path_factory.mktemp("syn_img"), {"train": 3, "val": 1, "test": 1},
-                                  frames_per_trajectory=4)
 
 
 def test_the_image_stage_is_planned_with_its_head_only():
@@ -30,8 +23,8 @@ def test_the_image_stage_is_planned_with_its_head_only():
     assert "image_pose_head" not in dict(build_model(ModelConfig(), seed=0).named_children())
 
 
-def test_only_the_image_encoder_and_its_head_learn(root):
-    ds = VisuoTactileDataset(root, "train")
+def test_only_the_image_encoder_and_its_head_learn(synthetic_root):
+    ds = VisuoTactileDataset(synthetic_root, "train")
     model = build_model(ModelConfig(image_pose_head=True), seed=0)
     before = {k: v.clone() for k, v in model.state_dict().items()}
     opts = configure_stage(model, Stage("image", 1, 1e-3))
@@ -45,10 +38,10 @@ def test_only_the_image_encoder_and_its_head_learn(root):
     assert any(not torch.equal(before[k], v) for k, v in model.state_dict().items() if k.startswith("image_pose_head."))
 
 
-def test_the_image_stage_lowers_its_loss_and_logs_validation(root, tmp_path):
+def test_the_image_stage_lowers_its_loss_and_logs_validation(synthetic_root, tmp_path):
     tc = TrainConfig(ae_epochs=0, image_epochs=6, gan_epochs=0, pose_epochs=0, e2e_epochs=0, batch_size=16,
                      samples_per_epoch=64, val_samples=16, augment=False)
-    trainer = Trainer(ModelConfig(image_pose_head=True), tc, root, tmp_path / "run", progress=False)
+    trainer = Trainer(ModelConfig(image_pose_head=True), tc, synthetic_root, tmp_path / "run", progress=False)
     trainer.run()
     hist = trainer.history
     assert [r["stage"] for r in hist] == ["image"] * 6
@@ -57,8 +50,8 @@ def test_the_image_stage_lowers_its_loss_and_logs_validation(root, tmp_path):
     assert "val_image_angular_sym_deg" in (tmp_path / "run" / "metrics.csv").read_text().splitlines()[0]
 
 
-def test_cli_flags(root, tmp_path, capsys):
-    code = train_main(["--data", str(root), "--out", str(tmp_path / "cli"), "--preset", "tiny", "--image-pose-head",
+def test_cli_flags(synthetic_root, tmp_path, capsys):
+    code = train_main(["--data", str(synthetic_root), "--out", str(tmp_path / "cli"), "--preset", "tiny", "--image-pose-head",
                        "--image-epochs", "1", "--lr-image", "5e-4", "--rotation-hypotheses", "2", "--ae-epochs", "0",
                        "--gan-epochs", "0", "--pose-epochs", "1", "--e2e-epochs", "0", "--no-progress"])
     assert code == 0
@@ -66,6 +59,6 @@ def test_cli_flags(root, tmp_path, capsys):
     _, mc, _, meta = load_model(tmp_path / "cli" / "model.pt")
     assert mc.image_pose_head and mc.rotation_hypotheses == 2
     assert meta["train_config"]["image_epochs"] == 1 and meta["train_config"]["lr_image"] == 5e-4
-    assert train_main(["--data", str(root), "--out", str(tmp_path / "bad"), "--preset", "tiny",
+    assert train_main(["--data", str(synthetic_root), "--out", str(tmp_path / "bad"), "--preset", "tiny",
                        "--image-epochs", "1", "--no-progress"]) == 2
     assert "image pose head" in capsys.readouterr().err

@@ -10,7 +10,6 @@ import torch
 from vihope.checkpoint import load_checkpoint
 from vihope.cli.train import main as train_main
 from vihope.data.dataset import VisuoTactileDataset
-from vihope.data.synthetic import make_synthetic_dataset
 from vihope.models import ModelConfig, build_model
 from vihope.models.pose_heads import MIN_FEATURE_STD
 from vihope.train import TrainConfig, Trainer, plan_stages, preset
@@ -22,15 +21,9 @@ TINY = TrainConfig(ae_epochs=4, gan_epochs=1, pose_epochs=4, e2e_epochs=1, batch
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return make_synthetic_dataset(tmp_path_factory.mktemp("syn"), {"train": 3, "val": 1, "test": 1},
-                                  frames_per_trajectory=4)
-
-
-@pytest.fixture(scope="module")
-def trained(root, tmp_path_factory):
+def trained(synthetic_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    trainer = Trainer(ModelConfig(), TINY, root, out, progress=False, threads=1)
+    trainer = Trainer(ModelConfig(), TINY, synthetic_root, out, progress=False, threads=1)
     trainer.run()
     return out, trainer
 
@@ -49,8 +42,8 @@ def test_stage_plans():
     assert lrs == {"ae": 1e-3, "gan": 5e-4, "pose": 1e-3, "e2e": 5e-5}
 
 
-def test_frozen_modules_do_not_change(root):
-    ds = VisuoTactileDataset(root, "train")
+def test_frozen_modules_do_not_change(synthetic_root):
+    ds = VisuoTactileDataset(synthetic_root, "train")
     model = build_model(ModelConfig())
     g = torch.Generator().manual_seed(0)
     opts = configure_stage(model, Stage("gan", 1, 5e-4))
@@ -64,8 +57,8 @@ def test_frozen_modules_do_not_change(root):
         assert changed != frozen or "num_batches" in name or not before[name].is_floating_point(), name
 
 
-def test_rotation_weight_adds_the_symmetric_rotation_loss(root):
-    ds = VisuoTactileDataset(root, "train")
+def test_rotation_weight_adds_the_symmetric_rotation_loss(synthetic_root):
+    ds = VisuoTactileDataset(synthetic_root, "train")
     batch = ds.batch(torch.arange(8))
     lib = ds.library
     totals = []
@@ -81,8 +74,8 @@ def test_rotation_weight_adds_the_symmetric_rotation_loss(root):
     assert totals[1]["loss"] > totals[0]["loss"] + 1.0
 
 
-def test_e2e_completion_learning_rate_scale(root):
-    ds = VisuoTactileDataset(root, "train")
+def test_e2e_completion_learning_rate_scale(synthetic_root):
+    ds = VisuoTactileDataset(synthetic_root, "train")
     batch = ds.batch(torch.arange(8))
     model = build_model(ModelConfig(), seed=0)
     opts = configure_stage(model, Stage("e2e", 1, 2e-4), completion_lr_scale=0.0)
@@ -113,8 +106,8 @@ def test_e2e_completion_learning_rate_scale(root):
         TrainConfig(e2e_completion_lr_scale=-0.5)
 
 
-def test_alpha_e2e_weights_the_reconstruction_of_the_e2e_stage_only(root):
-    ds = VisuoTactileDataset(root, "train")
+def test_alpha_e2e_weights_the_reconstruction_of_the_e2e_stage_only(synthetic_root):
+    ds = VisuoTactileDataset(synthetic_root, "train")
     batch = ds.batch(torch.arange(8))
     logs = {}
     for alpha_e2e in (0.0, 100.0):
@@ -135,13 +128,13 @@ def test_alpha_e2e_weights_the_reconstruction_of_the_e2e_stage_only(root):
         TrainConfig(alpha_e2e=-1.0)
 
 
-def test_stage_snapshots_and_warm_start_of_an_ablation(trained, root, tmp_path):
+def test_stage_snapshots_and_warm_start_of_an_ablation(trained, synthetic_root, tmp_path):
     out, trainer = trained
     for name in ("ae", "gan", "pose", "e2e"):
         assert (out / f"stage_{name}.pt").exists(), name
     tc = TrainConfig(ae_epochs=0, gan_epochs=0, pose_epochs=1, e2e_epochs=0, batch_size=8, samples_per_epoch=8,
                      val_samples=8)
-    warm = Trainer(ModelConfig(no_vis_mlp=True), tc, root, tmp_path / "nvm", progress=False, threads=1,
+    warm = Trainer(ModelConfig(no_vis_mlp=True), tc, synthetic_root, tmp_path / "nvm", progress=False, threads=1,
                    init_from=out / "stage_gan.pt", init_modules=["encoder", "decoder", "generator", "image_encoder"])
     source = load_checkpoint(out / "stage_gan.pt")["state_dict"]
     own = warm.model.state_dict()
@@ -152,7 +145,7 @@ def test_stage_snapshots_and_warm_start_of_an_ablation(trained, root, tmp_path):
     gen = [k for k in after if k.startswith("generator.") and after[k].is_floating_point()]
     assert gen and all(torch.equal(after[k], source[k]) for k in gen)     # taken, and frozen in the pose stage
     with pytest.raises(ValueError, match="not modules of this model"):
-        Trainer(ModelConfig(), tc, root, tmp_path / "bad", progress=False, init_from=out / "stage_gan.pt",
+        Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "bad", progress=False, init_from=out / "stage_gan.pt",
                 init_modules=["encoderz"])
 
 
@@ -171,31 +164,31 @@ def test_tiny_run_lowers_the_losses_and_writes_logs(trained):
     assert (out / "model.pt").stat().st_size < 20e6
 
 
-def test_resume_matches_uninterrupted_run(root, tmp_path):
+def test_resume_matches_uninterrupted_run(synthetic_root, tmp_path):
     tc = TrainConfig(ae_epochs=1, gan_epochs=1, pose_epochs=2, e2e_epochs=0, batch_size=8, samples_per_epoch=16,
                      val_samples=8)
-    full = Trainer(ModelConfig(), tc, root, tmp_path / "full", progress=False)
+    full = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "full", progress=False)
     full.run()
-    part = Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False)
+    part = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "part", progress=False)
     part.run(stop_after=3)                                 # "killed" in the middle of the pose stage
     assert len(part.history) == 3
-    resumed = Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False)
+    resumed = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "part", progress=False)
     resumed.run(resume=True)
     assert len(resumed.history) == 4
     for (k, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
         assert torch.equal(a, b), k
     with pytest.raises(FileExistsError, match="resume"):
-        Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False).run()
+        Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "part", progress=False).run()
     other = TrainConfig(ae_epochs=2, batch_size=8, samples_per_epoch=16)
     with pytest.raises(ValueError, match="another model/train config"):
-        Trainer(ModelConfig(), other, root, tmp_path / "part", progress=False).run(resume=True)
+        Trainer(ModelConfig(), other, synthetic_root, tmp_path / "part", progress=False).run(resume=True)
 
 
 @pytest.mark.parametrize("kind", ["vita", "densefusion", "voxel_cnn"])
-def test_baselines_train(root, tmp_path, kind):
+def test_baselines_train(synthetic_root, tmp_path, kind):
     tc = TrainConfig(ae_epochs=1, gan_epochs=0, pose_epochs=1, e2e_epochs=0, batch_size=8, samples_per_epoch=16,
                      val_samples=8)
-    trainer = Trainer(ModelConfig(kind=kind), tc, root, tmp_path, progress=False)
+    trainer = Trainer(ModelConfig(kind=kind), tc, synthetic_root, tmp_path, progress=False)
     last = trainer.run()
     assert last["stage"] == ("completion" if kind == "voxel_cnn" else "direct")
     assert ("val_iou" in last) == (kind == "voxel_cnn")
@@ -217,8 +210,8 @@ def test_train_config_validation():
     assert TrainConfig.from_dict(TINY.to_dict()) == TINY
 
 
-def test_cli(root, tmp_path, capsys):
-    rc = train_main(["--data", str(root), "--out", str(tmp_path / "r"), "--preset", "tiny", "--ablation", "no_tactile",
+def test_cli(synthetic_root, tmp_path, capsys):
+    rc = train_main(["--data", str(synthetic_root), "--out", str(tmp_path / "r"), "--preset", "tiny", "--ablation", "no_tactile",
                      "--ae-epochs", "1", "--gan-epochs", "1", "--pose-epochs", "1", "--e2e-epochs", "0",
                      "--samples-per-epoch", "16", "--no-progress", "--export", str(tmp_path / "exp" / "m.pt")])
     assert rc == 0 and (tmp_path / "exp" / "m.pt").exists()
@@ -226,10 +219,10 @@ def test_cli(root, tmp_path, capsys):
     assert train_main(["--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x"), "--no-progress"]) == 2
     assert "no dataset manifest" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        train_main(["--data", str(root), "--out", str(tmp_path / "y"), "--ablation", "no_hands"])
+        train_main(["--data", str(synthetic_root), "--out", str(tmp_path / "y"), "--ablation", "no_hands"])
 
 
-def test_pose_heads_standardise_the_metric_inputs(trained, root):
+def test_pose_heads_standardise_the_metric_inputs(trained, synthetic_root):
     out, trainer = trained
     heads, model = trainer.model.heads, trainer.model
     lo, hi = model.head_geometry_columns            # mu^p (3), sigma^p (1), in metres
@@ -240,11 +233,11 @@ def test_pose_heads_standardise_the_metric_inputs(trained, root):
     from vihope.checkpoint import load_model
     loaded, _, _, _ = load_model(out / "model.pt")
     assert torch.equal(loaded.heads.input_mean, heads.input_mean)
-    ds = VisuoTactileDataset(root, "train")
+    ds = VisuoTactileDataset(synthetic_root, "train")
     assert abs(float(heads.input_mean[lo + 2]) - float(ds.data["mu"][:, 2].float().mean())) < 0.02
     tc = TrainConfig(**{**TINY.to_dict(), "standardize_head_inputs": False, "ae_epochs": 0, "gan_epochs": 0,
                                           "e2e_epochs": 0, "pose_epochs": 1})
-    plain = Trainer(ModelConfig(), tc, root, out.parent / "plain_heads", progress=False)
+    plain = Trainer(ModelConfig(), tc, synthetic_root, out.parent / "plain_heads", progress=False)
     plain.run()
     assert torch.equal(plain.model.heads.input_std, torch.ones_like(plain.model.heads.input_std))
     with pytest.raises(ValueError, match="standardize_head_inputs must be a bool"):
@@ -253,9 +246,9 @@ def test_pose_heads_standardise_the_metric_inputs(trained, root):
         TrainConfig(standardize_frozen_features="yes")
 
 
-def test_cli_sets_stage_learning_rates_and_head_standardisation(root, tmp_path):
+def test_cli_sets_stage_learning_rates_and_head_standardisation(synthetic_root, tmp_path):
     out = tmp_path / "r"
-    rc = train_main(["--data", str(root), "--out", str(out), "--preset", "tiny", "--ae-epochs", "1",
+    rc = train_main(["--data", str(synthetic_root), "--out", str(out), "--preset", "tiny", "--ae-epochs", "1",
                      "--gan-epochs", "1", "--pose-epochs", "1", "--e2e-epochs", "1", "--refit-epochs", "1",
                      "--samples-per-epoch", "16", "--lr-pose", "3e-4", "--lr-e2e", "2e-4",
                      "--no-frozen-feature-standardization", "--no-progress"])
@@ -271,11 +264,11 @@ def test_cli_sets_stage_learning_rates_and_head_standardisation(root, tmp_path):
     assert torch.equal(torch.cat([std[:lo], std[hi:]]), torch.ones(std.shape[0] - (hi - lo)))
 
 
-def test_refit_stage_trains_fresh_heads_on_the_final_frozen_features(trained, root, tmp_path):
+def test_refit_stage_trains_fresh_heads_on_the_final_frozen_features(trained, synthetic_root, tmp_path):
     out, _ = trained
     tc = TrainConfig(**{**TINY.to_dict(), "ae_epochs": 0, "gan_epochs": 0, "pose_epochs": 0, "e2e_epochs": 0,
                         "refit_epochs": 3})
-    refit = Trainer(ModelConfig(), tc, root, tmp_path / "refit", progress=False, threads=1,
+    refit = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "refit", progress=False, threads=1,
                     init_from=out / "stage_e2e.pt")
     start = {k: v.clone() for k, v in refit.model.state_dict().items()}
     refit.run()
@@ -288,12 +281,12 @@ def test_refit_stage_trains_fresh_heads_on_the_final_frozen_features(trained, ro
         assert torch.equal(v, start[k]), k                            # everything but the heads is frozen
     assert not torch.equal(after["heads.rotation.0.weight"], start["heads.rotation.0.weight"])
     # the heads restart from the seeded fresh draw, not from the end-to-end heads
-    fresh = Trainer(ModelConfig(), tc, root, tmp_path / "fresh", progress=False, init_from=out / "stage_e2e.pt")
+    fresh = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "fresh", progress=False, init_from=out / "stage_e2e.pt")
     fresh.model.heads.reset_parameters(seed=tc.seed + 1)
     assert not torch.equal(fresh.model.heads.rotation[0].weight, start["heads.rotation.0.weight"])
     # and read z-scored frozen features, every column: the statistics are those of the end-to-end
     # network (all samples measured), a learned column never divided by less than MIN_FEATURE_STD
-    ds = VisuoTactileDataset(root, "train")
+    ds = VisuoTactileDataset(synthetic_root, "train")
     assert len(ds) <= 4096
     feats = head_feature_cache(fresh.model, ds).features
     heads = refit.model.heads
@@ -309,36 +302,36 @@ def test_refit_stage_trains_fresh_heads_on_the_final_frozen_features(trained, ro
     narrow = varying & ~wide
     assert torch.allclose(heads.input_std[narrow], torch.full((int(narrow.sum()),), MIN_FEATURE_STD))
     metric_only = dataclasses.replace(tc, standardize_frozen_features=False, refit_epochs=1)
-    metric = Trainer(ModelConfig(), metric_only, root, tmp_path / "metric", progress=False,
+    metric = Trainer(ModelConfig(), metric_only, synthetic_root, tmp_path / "metric", progress=False,
                      init_from=out / "stage_e2e.pt")
     metric.run()
     std = metric.model.heads.input_std
     assert torch.equal(torch.cat([std[:lo], std[hi:]]), torch.ones(std.shape[0] - (hi - lo)))
 
 
-def test_resume_in_the_refit_stage_matches_uninterrupted_run(root, tmp_path):
+def test_resume_in_the_refit_stage_matches_uninterrupted_run(synthetic_root, tmp_path):
     tc = TrainConfig(ae_epochs=0, gan_epochs=0, pose_epochs=1, e2e_epochs=1, refit_epochs=2, batch_size=8,
                      samples_per_epoch=16, val_samples=8)
-    full = Trainer(ModelConfig(), tc, root, tmp_path / "full", progress=False)
+    full = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "full", progress=False)
     full.run()
-    part = Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False)
+    part = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "part", progress=False)
     part.run(stop_after=3)                                 # "killed" after the first refit epoch
-    resumed = Trainer(ModelConfig(), tc, root, tmp_path / "part", progress=False)
+    resumed = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "part", progress=False)
     resumed.run(resume=True)
     assert [r["stage"] for r in resumed.history] == ["pose", "e2e", "refit", "refit"]
     for (k, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
         assert torch.equal(a, b), k
     # a finished run without the refit stage, extended by it on resume: the same weights again
     short = dataclasses.replace(tc, refit_epochs=0)
-    Trainer(ModelConfig(), short, root, tmp_path / "ext", progress=False).run()
-    extended = Trainer(ModelConfig(), tc, root, tmp_path / "ext", progress=False)
+    Trainer(ModelConfig(), short, synthetic_root, tmp_path / "ext", progress=False).run()
+    extended = Trainer(ModelConfig(), tc, synthetic_root, tmp_path / "ext", progress=False)
     extended.run(resume=True)
     assert [r["stage"] for r in extended.history] == ["pose", "e2e", "refit", "refit"]
     for (k, a), b in zip(full.model.state_dict().items(), extended.model.state_dict().values()):
         assert torch.equal(a, b), k
     longer_e2e = dataclasses.replace(tc, e2e_epochs=2, refit_epochs=3)    # the e2e stage had started
     with pytest.raises(ValueError, match="only stages that have not started"):
-        Trainer(ModelConfig(), longer_e2e, root, tmp_path / "ext", progress=False).run(resume=True)
+        Trainer(ModelConfig(), longer_e2e, synthetic_root, tmp_path / "ext", progress=False).run(resume=True)
     with pytest.raises(ValueError, match="another model/train config"):
-        Trainer(ModelConfig(), dataclasses.replace(tc, refit_epochs=3, lr_pose=1e-4), root, tmp_path / "ext",
+        Trainer(ModelConfig(), dataclasses.replace(tc, refit_epochs=3, lr_pose=1e-4), synthetic_root, tmp_path / "ext",
                 progress=False).run(resume=True)
