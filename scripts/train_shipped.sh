@@ -163,7 +163,7 @@ vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --thre
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
 # the filters, each tuned on validation seeds: the shared one (methods without their own: ViTa-style,
-# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13 and 15; face consensus was tried in session 10 and not
+# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16 and 17; face consensus was tried in session 10 and not
 # adopted, see the file's note), and, with face consensus in the grid on the full suite's 220
 # validation trajectories (session 10), the refiner's and the oracle's
 vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json

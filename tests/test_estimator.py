@@ -170,6 +170,35 @@ def test_measure_latency(ckpt):
         measure_latency(ViHOPE.from_checkpoint(ckpt), [])
 
 
+def test_compare_latency_names_the_slower_estimator(ckpt):
+    import time
+
+    from vihope.timing import compare_latency
+
+    est = ViHOPE.from_checkpoint(ckpt)
+
+    class Slower:
+        """The same estimator, 20 ms slower a call."""
+
+        def estimate(self, frame):
+            time.sleep(0.02)
+            return est.estimate(frame)
+
+        def estimate_batch(self, frames):
+            time.sleep(0.02)
+            return est.estimate_batch(frames)
+
+    frames = _frames(3)
+    res = compare_latency(est, Slower(), frames, rounds=3, per_round=4, warmup=1)
+    assert res["baseline"]["median_ms_batch1"] >= res["candidate"]["median_ms_batch1"] + 19
+    assert res["ratio_range"][1] < 1 and res["ratio_range"][0] <= res["ratio_median"] <= res["ratio_range"][1]
+    assert len(res["candidate"]["round_medians_ms"]) == 3 and res["batch_size"] == 3
+    with pytest.raises(ValueError, match="rounds must be a positive integer"):
+        compare_latency(est, est, frames, rounds=0)
+    with pytest.raises(ValueError, match="at least one frame"):
+        compare_latency(est, est, [])
+
+
 def test_eval_cli_writes_tables(tmp_path, capsys):
     root = make_synthetic_dataset(tmp_path / "data", {"train": 2, "val": 1, "test": 1}, frames_per_trajectory=3)
     tc = TrainConfig(ae_epochs=1, gan_epochs=1, pose_epochs=1, e2e_epochs=0, batch_size=8, samples_per_epoch=16,

@@ -125,6 +125,27 @@ def test_latency_command_reports_estimator_icp_and_filter(capsys):
     assert 0 < out["filter_update_median_ms"] < est["median_ms_batch1"] * 10
 
 
+def test_latency_command_times_a_baseline_in_alternating_rounds(capsys, tmp_path):
+    import json
+
+    from vihope_env.cli.bench import main
+
+    assert main(["latency", "-n", "3", "--batch-size", "4", "--baseline", "vihope_default", "--rounds", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["estimator"]["batch_size"] == 4      # --batch-size is the throughput batch
+    cmp = out["comparison"]
+    assert cmp["baseline_checkpoint"].endswith("vihope_default.pt") and cmp["rounds"] == 2
+    for side in ("candidate", "baseline"):
+        assert len(cmp[side]["round_medians_ms"]) == 2 and cmp[side]["median_ms_batch1"] > 0
+        assert cmp[side]["throughput_fps_batch_B"] > 0
+    lo, hi = cmp["ratio_range"]
+    assert 0 < lo <= cmp["ratio_median"] <= hi
+    assert main(["latency", "-n", "1", "--batch-size", "1", "--baseline", str(tmp_path / "nope.pt")]) == 2
+    assert f"checkpoint file {tmp_path / 'nope.pt'} does not exist" in capsys.readouterr().err
+    assert main(["latency", "--rounds", "0"]) == 2
+    assert "--rounds must be >= 1, got 0" in capsys.readouterr().err
+
+
 def test_filter_update_ms_times_real_updates():
     from vihope.frame import PoseEstimate
     from vihope_env.bench.latency import filter_update_ms

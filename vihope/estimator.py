@@ -29,6 +29,7 @@ from vihope.models.fusion import fuse_batchnorm
 from vihope.models.inputs import MIN_POINTS
 from vihope.preprocess import PreprocessConfig, preprocess_frame
 from vihope.symmetry import Symmetry
+from vihope.timing import measure_latency
 
 __all__ = ["ViHOPE", "load_estimator", "measure_latency", "resolve_checkpoint", "shipped_checkpoints",
            "DEFAULT_CHECKPOINT"]
@@ -169,34 +170,3 @@ def load_estimator(path: str | os.PathLike | None = None, device: str | torch.de
                    num_threads: int | None = None, decode_voxels: bool = True) -> ViHOPE:
     """Any checkpoint written by ``vihope-train`` as an estimator (see :meth:`ViHOPE.from_checkpoint`)."""
     return ViHOPE.from_checkpoint(path, device=device, num_threads=num_threads, decode_voxels=decode_voxels)
-
-
-def measure_latency(estimator: ViHOPE, frames: Sequence[VisuoTactileFrame], n: int = 100, warmup: int = 5) -> dict:
-    """Batch-1 latency and batch throughput of ``estimator`` on ``frames`` (wall time of ``estimate``).
-
-    Returns:
-        ``median_ms_batch1``, ``p90_ms_batch1`` (over ``n`` calls cycling through the frames),
-        ``throughput_fps_batch_B`` (frames/s of ``estimate_batch`` on all frames, median of repeats),
-        ``batch_size`` (B), ``n``, ``torch_threads``.
-    """
-    frames = list(frames)
-    if not frames:
-        raise ValueError("measure_latency needs at least one frame")
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
-    for i in range(warmup):
-        estimator.estimate(frames[i % len(frames)])
-    times = []
-    for i in range(n):
-        t0 = time.perf_counter()
-        estimator.estimate(frames[i % len(frames)])
-        times.append((time.perf_counter() - t0) * 1e3)
-    estimator.estimate_batch(frames)
-    batch_times = []
-    for _ in range(max(3, n // 10)):
-        t0 = time.perf_counter()
-        estimator.estimate_batch(frames)
-        batch_times.append(time.perf_counter() - t0)
-    return {"median_ms_batch1": float(np.median(times)), "p90_ms_batch1": float(np.percentile(times, 90)),
-            "throughput_fps_batch_B": float(len(frames) / np.median(batch_times)), "batch_size": len(frames),
-            "n": n, "torch_threads": torch.get_num_threads()}

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
@@ -35,16 +36,6 @@ def collect_frames(n: int = 32, object_name: str = "mustard_bottle", seed: int =
     return (frames, {**first_info, "dt": dt}) if with_info else frames
 
 
-def _median_ms(estimator, frames, repeats: int) -> float:
-    times = []
-    for i in range(repeats):
-        f = frames[i % len(frames)]
-        t0 = time.perf_counter()
-        estimator.estimate(f)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
-
-
 def filter_update_ms(estimates: list, symmetry: dict | None, dt: float, repeats: int = 200) -> float:
     """Median wall time (ms) of one :meth:`vihope.filter.PoseFilter.update` with the shipped ViHOPE
     filter file, cycling through ``estimates`` (the track is re-initialised each pass)."""
@@ -66,36 +57,52 @@ def filter_update_ms(estimates: list, symmetry: dict | None, dt: float, repeats:
     return float(np.median(times))
 
 
-def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 32) -> dict:
+def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 32, baseline: str | None = None,
+                rounds: int = 5) -> dict:
     """Latency of the checkpoint's estimator (None = shipped ViHOPE), of ICP and of one filter update
-    (on the estimator's outputs), same frames, same run."""
+    (on the estimator's outputs), same frames, same run. With ``baseline`` (a checkpoint path or
+    shipped name), also :func:`vihope.timing.compare_latency` of the two in ``rounds`` alternating
+    rounds of ``n`` calls each, under ``"comparison"``."""
     import torch
 
-    from vihope.estimator import load_estimator, measure_latency
-    from vihope.resources import resource_path
+    from vihope.estimator import load_estimator, measure_latency, resolve_checkpoint
+    from vihope.timing import compare_latency, time_calls
     from vihope_env.estimators import make_icp_tracker
 
-    path = checkpoint or resource_path("assets", "checkpoints/vihope_default.pt")
-    frames, info = collect_frames(max(batch_size, 32), with_info=True)
+    path = resolve_checkpoint(checkpoint)
+    base_path = None if baseline is None else resolve_checkpoint(baseline)
+    for p in (path, base_path):     # a missing file fails before any frame is recorded or timed
+        if p is not None and not os.path.isfile(p):
+            raise FileNotFoundError(f"checkpoint file {os.fspath(p)} does not exist")
+    frames, info = collect_frames(batch_size, with_info=True)
     est = load_estimator(path)
     out = {"checkpoint": str(path), "torch_threads": torch.get_num_threads(),
            "estimator": measure_latency(est, frames, n=n)}
     out["filter_update_median_ms"] = filter_update_ms([est.estimate(f) for f in frames],
                                                       info.get("symmetry"), info["dt"])
     icp = make_icp_tracker(["mustard_bottle"])
-    out["icp_median_ms_batch1"] = _median_ms(icp, frames, min(n, 50))
+    out["icp_median_ms_batch1"] = float(np.median(time_calls(icp.estimate, frames, min(n, 50))))
+    if base_path is not None:
+        out["comparison"] = {"candidate_checkpoint": str(path), "baseline_checkpoint": str(base_path),
+                             **compare_latency(est, load_estimator(base_path), frames, rounds=rounds, per_round=n)}
     return out
 
 
 def add_latency_command(sub) -> None:
     """Register ``latency`` on the vihope-bench sub-parser."""
     p = sub.add_parser("latency", help="estimator latency (batch 1 median) and batch throughput")
-    p.add_argument("--checkpoint", default=None, help="checkpoint path (default: the shipped ViHOPE)")
-    p.add_argument("-n", type=int, default=100, help="timed repeats")
-    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--checkpoint", default=None, help="checkpoint path or shipped name (default: the shipped ViHOPE)")
+    p.add_argument("-n", type=int, default=100, help="timed repeats (per round with --baseline)")
+    p.add_argument("--batch-size", type=int, default=32, help="frames recorded; the batch of the throughput figure")
+    p.add_argument("--baseline", default=None,
+                   help="a second checkpoint timed against --checkpoint in alternating rounds, same process and frames")
+    p.add_argument("--rounds", type=int, default=5, help="alternating rounds with --baseline")
 
     def _run(args: argparse.Namespace) -> int:
-        print(json.dumps(run_latency(args.checkpoint, args.n, args.batch_size), indent=2))
+        for name in ("n", "batch_size", "rounds"):
+            if getattr(args, name) < 1:
+                raise ValueError(f"latency: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+        print(json.dumps(run_latency(args.checkpoint, args.n, args.batch_size, args.baseline, args.rounds), indent=2))
         return 0
 
     p.set_defaults(func=_run)
