@@ -11,8 +11,14 @@ train split (:mod:`vihope.train.roll_augment`).
 (its label side, ``front`` axis in the object frame), by a small classifier trained on the train
 split and scored on val. That is the cue the heads need to tell a mustard bottle's front from its back.
 
+``oracle``: the checkpoint's own heads on val, per object: Angular-S, its flip rate (> 90 deg),
+and Angular-S with a perfect face decision (the best of the declared symmetry's rotations applied to
+the estimate, for the near-symmetric objects, whose Angular-S does not fold them): how much of the
+error a face classifier could take at most.
+
     python scripts/probe_rotation.py heads --data data/vihope_default [--latent true] [--hypotheses 2]
     python scripts/probe_rotation.py face --data data/vihope_default [--checkpoint PATH]
+    python scripts/probe_rotation.py oracle --data data/vihope_default [--checkpoint PATH]
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ import numpy as np
 import torch
 
 from vihope.checkpoint import load_model
+from vihope.geometry import quat_multiply
+from vihope.metrics import angular_error_deg
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.models.pose_heads import PoseHeads
 from vihope.models.rotation import quat_to_matrix_torch
@@ -124,9 +132,30 @@ def probe_face(args: argparse.Namespace) -> None:
               f"{float(yva.mean()):.0%} of val frames); per object {per}")
 
 
+def probe_oracle(args: argparse.Namespace) -> None:
+    model, mc, _, _ = load_model(args.checkpoint)
+    va = VisuoTactileDataset(args.data, "val", compute_targets=False, voxel=mc.voxel)
+    cache = head_feature_cache(model, va)
+    with torch.no_grad():
+        _, q = model.heads(cache.features, cache.mu, cache.sigma)
+    q, q_true, oid = q.double().numpy(), cache.pose[:, 3:].double().numpy(), cache.object_id.numpy()
+    errors = angular_sym_errors(q_true, q, oid, va.library.symmetries)
+    best = errors.copy()
+    for o in np.unique(oid):
+        sym, sel = va.library.symmetries[int(o)], oid == o
+        if sym.near_symmetric:   # the estimate turned by each symmetry rotation; the nearest to the truth
+            turned = [angular_error_deg(q_true[sel], quat_multiply(q[sel], np.broadcast_to(r, q[sel].shape)))
+                      for r in sym.rotations()]
+            best[sel] = np.min(turned, axis=0)
+        print(f"{va.object_names[int(o)]:18s} Angular-S {errors[sel].mean():5.1f} deg, flips {np.mean(errors[sel] > 90):4.0%}, "
+              f"perfect face {best[sel].mean():5.1f} deg")
+    print(f"val ({len(errors)} frames): Angular-S {errors.mean():.2f} deg, flips {np.mean(errors > 90):.1%}; "
+          f"with a perfect face decision {best.mean():.2f} deg")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("probe", choices=("heads", "face"))
+    p.add_argument("probe", choices=("heads", "face", "oracle"))
     p.add_argument("--data", required=True)
     p.add_argument("--checkpoint", default="assets/checkpoints/vihope_default.pt")
     p.add_argument("--latent", choices=("predicted", "true"), default="predicted")
@@ -137,7 +166,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    (probe_heads if args.probe == "heads" else probe_face)(args)
+    {"heads": probe_heads, "face": probe_face, "oracle": probe_oracle}[args.probe](args)
 
 
 if __name__ == "__main__":
