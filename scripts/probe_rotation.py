@@ -30,9 +30,9 @@ import numpy as np
 import torch
 
 from vihope.checkpoint import load_model
+from vihope.data.dataset import VisuoTactileDataset
 from vihope.geometry import quat_multiply
 from vihope.metrics import angular_error_deg
-from vihope.data.dataset import VisuoTactileDataset
 from vihope.models.pose_heads import PoseHeads
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import preset, stage_lr
