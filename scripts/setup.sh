@@ -11,7 +11,18 @@ done
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "[setup] installing headless GL packages: ${need_apt[*]}"
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
+  # Another apt (a second setup, the system's own updates) may hold the dpkg lock: wait up to 5 min
+  # for it instead of failing.
+  lock_wait=(-o DPkg::Lock::Timeout=300)
+  for attempt in 1 2 3; do
+    if $SUDO apt-get "${lock_wait[@]}" update -qq \
+       && DEBIAN_FRONTEND=noninteractive $SUDO apt-get "${lock_wait[@]}" install -y -qq "${need_apt[@]}" >/dev/null; then
+      break
+    fi
+    [ "$attempt" -eq 3 ] && { echo "[setup] error: could not install ${need_apt[*]} with apt-get (see above)" >&2; exit 1; }
+    echo "[setup] apt-get failed (attempt $attempt of 3); retrying in 20 s"
+    sleep 20
+  done
 fi
 
 PY=${PYTHON:-python3}

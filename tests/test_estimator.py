@@ -178,19 +178,20 @@ def test_compare_latency_names_the_slower_estimator(ckpt):
     est = ViHOPE.from_checkpoint(ckpt)
 
     class Slower:
-        """The same estimator, 20 ms slower a call."""
+        """The same estimator, 100 ms slower a call: a margin that a loaded machine's noise (the test
+        suite on 2 busy cores: 47 +- 15 ms a call seen) cannot close."""
 
         def estimate(self, frame):
-            time.sleep(0.02)
+            time.sleep(0.1)
             return est.estimate(frame)
 
         def estimate_batch(self, frames):
-            time.sleep(0.02)
+            time.sleep(0.1)
             return est.estimate_batch(frames)
 
     frames = _frames(3)
     res = compare_latency(est, Slower(), frames, rounds=3, per_round=4, warmup=1)
-    assert res["baseline"]["median_ms_batch1"] >= res["candidate"]["median_ms_batch1"] + 19
+    assert res["baseline"]["median_ms_batch1"] >= res["candidate"]["median_ms_batch1"] + 50
     assert res["ratio_range"][1] < 1 and res["ratio_range"][0] <= res["ratio_median"] <= res["ratio_range"][1]
     assert len(res["candidate"]["round_medians_ms"]) == 3 and res["batch_size"] == 3
     with pytest.raises(ValueError, match="rounds must be a positive integer"):
