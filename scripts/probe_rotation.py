@@ -5,7 +5,9 @@
 ``--latent true`` replaces the completed latent l̂^c by the encoding of the TRUE complete shape
 (perfect completion: an upper bound of what better completion can give the heads);
 ``--hypotheses M`` trains M rotation hypotheses; ``--roll-copies K`` adds K rolled copies of the
-train split (:mod:`vihope.train.roll_augment`).
+train split (:mod:`vihope.train.roll_augment`); ``--surface G`` appends the depth cloud's surface
+orientation (:mod:`vihope.models.surface_features`, per-cell normals on G^3 cells; 0 = global terms
+alone), z-scored on the train split.
 
 ``face``: how well the frozen features tell which side of a near-symmetric object faces the camera
 (its label side, ``front`` axis in the object frame), by a small classifier trained on the train
@@ -33,7 +35,9 @@ from vihope.checkpoint import load_model
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.geometry import quat_multiply
 from vihope.metrics import angular_error_deg
+from vihope.models.inputs import partial_cloud
 from vihope.models.pose_heads import PoseHeads
+from vihope.models.surface_features import surface_feature
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import preset, stage_lr
 from vihope.train.feature_cache import HeadFeatureCache, cached_pose_step, head_feature_cache
@@ -52,6 +56,17 @@ def _true_latents(model, ds: VisuoTactileDataset, cache: HeadFeatureCache) -> He
     features = cache.features.clone()
     features[:, :model.config.latent_dim] = torch.cat(lat)
     return dataclasses.replace(cache, features=features)
+
+
+def _surface(batch: dict[str, torch.Tensor], cells: int) -> torch.Tensor:
+    return surface_feature(batch, partial_cloud(batch), cells)
+
+
+def _with_surface(cache: HeadFeatureCache, ds: VisuoTactileDataset, cells: int) -> HeadFeatureCache:
+    """``cache`` with :func:`vihope.models.surface_features.surface_feature` appended (same sample order)."""
+    parts = [_surface(ds.batch(np.arange(s, min(s + 128, len(cache)))), cells)
+             for s in range(0, len(cache), 128)]
+    return dataclasses.replace(cache, features=torch.cat([cache.features, torch.cat(parts).float()], dim=1))
 
 
 def _per_object(heads: PoseHeads, cache: HeadFeatureCache, ds: VisuoTactileDataset) -> dict[str, float]:
@@ -75,8 +90,14 @@ def probe_heads(args: argparse.Namespace) -> None:
         copies = [head_feature_cache(model, tr, transform=lambda b: roll_batch(
             b, random_roll_angles(b["pose"].shape[0], 180.0, g))) for _ in range(args.roll_copies)]
         ctr = HeadFeatureCache.concat([ctr, *copies])
+    if args.surface >= 0:
+        ctr, cva = _with_surface(ctr, tr, args.surface), _with_surface(cva, va, args.surface)
+        mean, std = ctr.features.mean(0), ctr.features.std(0).clamp_min(1e-3)
+        cut = model.heads.in_dim
+        for c in (ctr, cva):   # z-score the surface columns here: the refit's 0.1 floor would shrink them
+            c.features[:, cut:] = (c.features[:, cut:] - mean[cut:]) / std[cut:]
     torch.manual_seed(args.seed)
-    model.heads = PoseHeads(model.heads.in_dim, mc.head_hidden, mc.rotation_representation, args.hypotheses)
+    model.heads = PoseHeads(ctr.features.shape[1], mc.head_hidden, mc.rotation_representation, args.hypotheses)
     standardize_frozen_inputs(model.heads, ctr.features[::max(1, len(ctr) // 4096)], model.head_geometry_columns)
     tc = preset("default")
     opt = torch.optim.Adam(model.heads.parameters(), lr=tc.lr_pose)
@@ -161,6 +182,9 @@ def main() -> None:
     p.add_argument("--latent", choices=("predicted", "true"), default="predicted")
     p.add_argument("--hypotheses", type=int, default=1)
     p.add_argument("--roll-copies", type=int, default=0)
+    p.add_argument("--surface", type=int, default=-1,
+                   help="append the depth cloud's surface orientation (vihope.models.surface_features) with this "
+                        "many cells per axis for per-cell normals (0 = global only; -1 = off)")
     p.add_argument("--epochs", type=int, default=60)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)

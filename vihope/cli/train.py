@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--color-grid", type=int, default=0,
                    help="ViHOPE: append the depth points' colours binned on this many cells per axis of the "
                         "normalised frame to the pose heads' input (0-8; default 0 = off, the paper's heads)")
+    p.add_argument("--surface-grid", type=int, default=-1,
+                   help="ViHOPE: append the depth points' surface orientation (normal histogram and moments; with "
+                        "G > 0 also each cell's mean normal on G^3 cells) to the pose heads' input (-1-8; default "
+                        "-1 = off, the paper's heads)")
     for stage in ("ae", "image", "gan", "pose", "e2e"):
         p.add_argument(f"--lr-{stage}", type=float, default=None,
                        help=f"Adam learning rate of the {stage} stage (default: the preset's)")
@@ -111,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         train_config = preset(args.preset, **overrides)
         model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,
                                    image_pose_head=args.image_pose_head, rotation_hypotheses=args.rotation_hypotheses,
-                                   color_grid=args.color_grid,
+                                   color_grid=args.color_grid, surface_grid=args.surface_grid,
                                    **{a: True for a in args.ablation})
         objects = None if args.objects is None else [o.strip() for o in args.objects.split(",") if o.strip()]
         trainer = Trainer(model_config, train_config, args.data, args.out, objects=objects,

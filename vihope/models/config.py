@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 from vihope.voxels import VoxelConfig
 
-__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES", "MAX_HEAD_MEMBERS", "MAX_COLOR_GRID"]
+__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES", "MAX_HEAD_MEMBERS", "MAX_COLOR_GRID", "MAX_SURFACE_GRID"]
 
 #: Most rotation hypotheses a pose head may have (``ModelConfig.rotation_hypotheses``).
 MAX_HYPOTHESES = 8
@@ -32,6 +32,8 @@ MAX_HYPOTHESES = 8
 MAX_HEAD_MEMBERS = 16
 #: Largest ``ModelConfig.color_grid`` (8 cells per axis: 2,048 head inputs).
 MAX_COLOR_GRID = 8
+#: Largest ``ModelConfig.surface_grid`` (8 cells per axis: 1,536 per-cell normal values).
+MAX_SURFACE_GRID = 8
 
 MODEL_KINDS = ("vihope", "vita", "densefusion", "voxel_cnn")
 ABLATIONS = ("no_shape_completion", "no_vis_gan", "no_vis_mlp", "no_tactile", "no_point_cloud")
@@ -72,6 +74,9 @@ class ModelConfig:
             medoid member (0 = the medoid alone, 180 = all).
         color_grid: cells per axis of the colour layout appended to ViHOPE's pose-head input
             (0 = off, the paper's heads; see :mod:`vihope.models.color_grid`, not in the paper).
+        surface_grid: the depth cloud's surface orientation in ViHOPE's pose-head input (-1 = off,
+            the paper's heads; 0 = normal histogram and moments; G > 0 = also each cell's mean normal
+            on a G^3 grid; see :mod:`vihope.models.surface_features`, not in the paper).
         point_feature_dim: per-point feature width of the point baselines.
         point_samples: points of the partial cloud the point baselines embed (evenly spaced over
             the valid points, so inference is deterministic).
@@ -99,6 +104,7 @@ class ModelConfig:
     head_members: int = 1
     head_inlier_deg: float = 90.0
     color_grid: int = 0
+    surface_grid: int = -1
     point_feature_dim: int = 128
     point_samples: int = 256
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
@@ -138,6 +144,13 @@ class ModelConfig:
         if self.color_grid and (self.kind != "vihope" or self.no_point_cloud):
             raise ValueError("ModelConfig.color_grid colours the depth points for ViHOPE's pose heads; it needs kind "
                              f"'vihope' with depth points, got kind {self.kind!r}, no_point_cloud={self.no_point_cloud}")
+        if isinstance(self.surface_grid, bool) or not isinstance(self.surface_grid, int) \
+                or not -1 <= self.surface_grid <= MAX_SURFACE_GRID:
+            raise ValueError(f"ModelConfig.surface_grid must be an integer in [-1, {MAX_SURFACE_GRID}] (-1 = off), "
+                             f"got {self.surface_grid!r}")
+        if self.surface_grid >= 0 and (self.kind != "vihope" or self.no_point_cloud):
+            raise ValueError("ModelConfig.surface_grid reads the depth points' normals for ViHOPE's pose heads; it needs "
+                             f"kind 'vihope' with depth points, got kind {self.kind!r}, no_point_cloud={self.no_point_cloud}")
         _positive_int("latent_dim", self.latent_dim)
         _positive_int("image_feature_dim", self.image_feature_dim)
         _positive_int("gan_hidden", self.gan_hidden)

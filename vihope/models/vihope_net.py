@@ -4,6 +4,9 @@
 image -> FE_I -> f_i; G(l^p, f_i) -> l̂^c (skipped by No-Shape-Completion, which uses l^p);
 D_AE(l̂^c) -> completed voxel logits; pose heads on concat(l̂^c, f_i, mu^p, sigma^p, l^p), and the
 colour layout of :mod:`vihope.models.color_grid` after them when ``ModelConfig.color_grid > 0``.
+With ``ModelConfig.surface_grid >= 0`` the surface orientation of
+:mod:`vihope.models.surface_features` follows ``sigma^p``: like ``mu^p, sigma^p`` it has no weights
+and is z-scored, unfloored, as one of the heads' metric columns (:attr:`ViHOPENet.head_geometry_columns`).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from vihope.models.gan import LatentDiscriminator, LatentGenerator
 from vihope.models.image_encoder import build_image_encoder
 from vihope.models.inputs import image_tensor, partial_cloud
 from vihope.models.rotation import rotation_6d_to_matrix
+from vihope.models.surface_features import surface_feature, surface_feature_dim
 from vihope.models.head_ensemble import build_pose_heads
 from vihope.models.pose_heads import head_outputs, mlp
 
@@ -49,7 +53,9 @@ class ViHOPENet(nn.Module):
         if config.image_pose_head:   # the image stage's auxiliary head: f_i -> 6-D rotation
             self.image_pose_head = mlp(config.image_feature_dim, (256,), 6)
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
-        self.heads = build_pose_heads(2 * lat + f_dim + 4 + color_grid_dim(config.color_grid), config)
+        self._surface_dim = surface_feature_dim(config.surface_grid) if config.surface_grid >= 0 else 0
+        self.heads = build_pose_heads(2 * lat + f_dim + 4 + self._surface_dim + color_grid_dim(config.color_grid),
+                                      config)
 
     def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""
@@ -71,6 +77,8 @@ class ViHOPENet(nn.Module):
                "mu": cloud.mu, "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp}
         if cfg.color_grid:
             enc["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid)
+        if cfg.surface_grid >= 0:
+            enc["surface"] = surface_feature(batch, cloud, cfg.surface_grid)
         return enc
 
     def complete(self, latent_partial: torch.Tensor, image_feature: torch.Tensor) -> torch.Tensor:
@@ -81,17 +89,21 @@ class ViHOPENet(nn.Module):
 
     @property
     def head_geometry_columns(self) -> tuple[int, int]:
-        """``[start, stop)`` of ``mu^p, sigma^p`` (metres) in :meth:`head_features`."""
+        """``[start, stop)`` of ``mu^p, sigma^p`` (metres) and the surface orientation (when on) in
+        :meth:`head_features`: the weight-free columns z-scored without a floor."""
         start = self.config.latent_dim + (0 if self.config.no_vis_mlp else self.config.image_feature_dim)
-        return start, start + 4
+        return start, start + 4 + self._surface_dim
 
     def head_features(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> torch.Tensor:
-        """``(B, D)`` pose-head input ``concat(l̂^c, f_i, mu^p, sigma^p, l^p[, colour grid])`` (no ``f_i``
-        for No-Vis-MLP)."""
+        """``(B, D)`` pose-head input ``concat(l̂^c, f_i, mu^p, sigma^p[, surface], l^p[, colour grid])``
+        (no ``f_i`` for No-Vis-MLP)."""
         parts = [latent]
         if not self.config.no_vis_mlp:
             parts.append(enc["image_feature"])
-        parts += [enc["mu"], enc["sigma"][:, None], enc["latent_partial"]]
+        parts += [enc["mu"], enc["sigma"][:, None]]
+        if self.config.surface_grid >= 0:
+            parts.append(enc["surface"].to(latent.dtype))
+        parts.append(enc["latent_partial"])
         if self.config.color_grid:
             parts.append(enc["color_grid"].to(latent.dtype))
         return torch.cat(parts, dim=1)

@@ -1,0 +1,164 @@
+"""Surface orientation of the visible depth cloud: weight-free rotation cues for the pose heads (not in the paper).
+
+The paper's heads read the visible shape only through the 128-value latents of a voxel autoencoder
+trained to reconstruct complete shapes, at 32³ over the cloud's normalised extent. Orientation is in
+there, but coarsely: a box or a can, whose rotation the visible faces fix to a few degrees, stays at
+14-22 deg (release 17, validation). The depth cloud's surface normals carry that orientation
+directly: a box's visible faces put its normals in up to three tight clusters along its face
+normals, a can's side wall puts them on a great circle about its axis.
+
+:func:`surface_feature` gives, for each sample (camera frame; normals oriented toward the camera):
+
+- a soft histogram of the normals over :data:`NORMAL_DIRECTIONS` directions (a Fibonacci sphere,
+  von Mises-Fisher weights of concentration :data:`NORMAL_KAPPA`, summing to 1 per point),
+  averaged over the points;
+- the normals' second-moment tensor ``E[n n^T]`` (6 values, upper triangle);
+- the normalised cloud's second and third moments (6 + 10 values);
+- with ``cells = G > 0``, each cell's mean normal on the colour grid's ``G^3`` cells over the
+  normalised frame (3 values a cell, zeros where a cell is empty).
+
+Normals come from a plane fitted to each depth point's image neighbours (:func:`surface_normals`).
+Tactile points are left out: they are the pads' contact points, not a
+sampled surface.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from vihope.models.inputs import PartialCloud
+
+__all__ = ["NORMAL_DIRECTIONS", "NORMAL_KAPPA", "NORMAL_RADIUS", "NORMAL_DEPTH_JUMP", "surface_feature_dim", "fibonacci_directions",
+           "surface_normals", "surface_feature"]
+
+NORMAL_DIRECTIONS = 32
+NORMAL_KAPPA = 12.0
+NORMAL_RADIUS = 2
+NORMAL_DEPTH_JUMP = 0.01
+_MOMENTS = 6 + 6 + 10
+
+
+def surface_feature_dim(cells: int) -> int:
+    """Length of :func:`surface_feature` for ``cells`` per axis (0 = no per-cell normals)."""
+    return NORMAL_DIRECTIONS + _MOMENTS + 3 * cells ** 3
+
+
+def fibonacci_directions(n: int) -> torch.Tensor:
+    """``(n, 3)`` unit vectors spread evenly over the sphere (golden-angle spiral)."""
+    i = torch.arange(n, dtype=torch.float64) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = torch.sqrt(1.0 - z * z)
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], dim=1).float()
+
+
+def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor,
+                    radius: int = NORMAL_RADIUS, depth_jump: float = NORMAL_DEPTH_JUMP) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normals of back-projected depth points from their image neighbours.
+
+    The depth points are pixels of the depth image (:func:`vihope.geometry.backproject_depth`), so a
+    point's neighbours are the points whose pixels lie within ``radius`` pixels of its own, which the
+    points' projection through ``K`` recovers without a nearest-neighbour search. A plane
+    ``z = a x + b y + c`` is fitted (least squares) to the neighbours within ``depth_jump`` metres of
+    the point's depth (so a neighbour across a depth edge is left out); the normal ``(a, b, -1)``,
+    normalised, faces the camera.
+
+    Args:
+        points: ``(B, N, 3)`` camera frame (m). valid: ``(B, N)`` bool.
+        K: ``(B, 3, 3)``. crop_box: ``(B, 4)`` ``(u0, v0, u1, v1)`` pixels, holding every point's pixel.
+    Returns:
+        ``(normals (B, N, 3) unit, ok (B, N) bool)``: ``ok`` is False where the fit had fewer than 3
+        neighbours not on one line (or the row is invalid); those normals are garbage.
+    """
+    b, n, _ = points.shape
+    dtype = points.dtype
+    z = points[..., 2].clamp_min(1e-6)
+    K = K.to(dtype)
+    u = torch.round(K[:, None, 0, 0] * points[..., 0] / z + K[:, None, 0, 2]).long() - crop_box[:, None, 0].long()
+    v = torch.round(K[:, None, 1, 1] * points[..., 1] / z + K[:, None, 1, 2]).long() - crop_box[:, None, 1].long()
+    side = int((crop_box[:, 2] - crop_box[:, 0]).max().clamp_min(1))
+    inside = valid & (u >= 0) & (u < side) & (v >= 0) & (v < side)
+    cells = side * side
+    lin = torch.where(inside, v * side + u, torch.full_like(u, cells))         # invalid rows -> a spare cell
+    grid = torch.full((b, cells + 1), -1, dtype=torch.long, device=points.device)
+    rows = torch.arange(n, device=points.device).expand(b, n)
+    grid.scatter_(1, lin, torch.where(inside, rows, torch.full_like(rows, -1)))
+    grid[:, cells] = -1
+    r = torch.arange(-radius, radius + 1, device=points.device)
+    du, dv = torch.meshgrid(r, r, indexing="xy")
+    du, dv = du.reshape(-1), dv.reshape(-1)                                    # (W,) window offsets
+    nu, nv = u[..., None] + du, v[..., None] + dv                              # (B, N, W)
+    in_grid = inside[..., None] & (nu >= 0) & (nu < side) & (nv >= 0) & (nv < side)
+    nlin = torch.where(in_grid, nv * side + nu, torch.full_like(nu, cells))
+    nrow = torch.gather(grid, 1, nlin.reshape(b, -1)).reshape(b, n, -1)       # (B, N, W), -1 = none
+    present = nrow >= 0
+    nb = torch.gather(points, 1, nrow.clamp_min(0).reshape(b, -1, 1).expand(-1, -1, 3)).reshape(b, n, -1, 3)
+    nb = nb - points[:, :, None, :]                                            # local coordinates (m)
+    w = (present & (nb[..., 2].abs() < depth_jump)).to(dtype)
+    count = w.sum(dim=2)
+    pw = nb * w[..., None]
+    mean = pw.sum(dim=2) / count.clamp_min(1.0)[..., None]                     # (B, N, 3)
+    cov = torch.einsum("bnwi,bnwj->bnij", pw, nb) - count[..., None, None] * mean[..., :, None] * mean[..., None, :]
+    sxx, syy, sxy, sxz, syz = cov[..., 0, 0], cov[..., 1, 1], cov[..., 0, 1], cov[..., 0, 2], cov[..., 1, 2]
+    det = sxx * syy - sxy * sxy
+    ok = inside & (count >= 3) & (det > 1e-6 * (sxx + syy).clamp_min(1e-30) ** 2)
+    safe = torch.where(ok, det, torch.ones_like(det))
+    a = (syy * sxz - sxy * syz) / safe
+    bb = (sxx * syz - sxy * sxz) / safe
+    normal = torch.stack([a, bb, -torch.ones_like(a)], dim=-1)
+    return normal / normal.norm(dim=-1, keepdim=True), ok
+
+
+def _sym_upper(m: torch.Tensor) -> torch.Tensor:
+    """``(B, 3, 3)`` -> ``(B, 6)`` upper triangle."""
+    r, c = torch.triu_indices(3, 3)
+    return m[:, r, c]
+
+
+def _third_moments(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``(B, 10)`` mean ``x_i x_j x_k`` (i <= j <= k) of ``x (B, N, 3)`` under weights ``w (B, N)`` summing to 1."""
+    idx = [(i, j, k) for i in range(3) for j in range(i, 3) for k in range(j, 3)]
+    return torch.stack([(w * x[..., i] * x[..., j] * x[..., k]).sum(dim=1) for i, j, k in idx], dim=1)
+
+
+def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int = 0) -> torch.Tensor:
+    """``(B, surface_feature_dim(cells))`` surface orientation of a batch's depth points (module docstring).
+
+    Reads ``K`` and ``crop_box`` from ``batch``; ``cloud`` is its :class:`PartialCloud`. Points whose
+    normal could not be fitted count for the moments but not for the normal terms; a sample with no
+    depth point gets zeros.
+    """
+    if cells < 0:
+        raise ValueError(f"surface_feature needs cells >= 0, got {cells}")
+    for key in ("K", "crop_box"):
+        if key not in batch:
+            raise ValueError(f"the surface feature needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
+                             f"found keys {sorted(batch)}")
+    visible = cloud.valid & ~cloud.is_tactile
+    normals, ok = surface_normals(cloud.points, visible, batch["K"], batch["crop_box"])
+    wn = ok.to(normals.dtype)
+    wn = wn / wn.sum(dim=1, keepdim=True).clamp_min(1.0)
+    dirs = fibonacci_directions(NORMAL_DIRECTIONS).to(normals)
+    soft = torch.softmax(NORMAL_KAPPA * normals @ dirs.T, dim=-1)        # (B, N, D)
+    hist = (wn[..., None] * soft).sum(dim=1)
+    normals = torch.where(ok[..., None], normals, torch.zeros_like(normals))
+    tensor = _sym_upper(torch.einsum("bn,bni,bnj->bij", wn, normals, normals))
+    w = visible.to(normals.dtype)
+    w = w / w.sum(dim=1, keepdim=True).clamp_min(1.0)                    # (B, N), sums to 1 (or 0)
+    x = cloud.normalized()
+    x = torch.where(visible[..., None], x, torch.zeros_like(x))
+    centred = x - (w[..., None] * x).sum(dim=1, keepdim=True)
+    second = _sym_upper(torch.einsum("bn,bni,bnj->bij", w, centred, centred))
+    parts = [hist, tensor, second, _third_moments(centred, w)]
+    if cells:
+        b, n, _ = x.shape
+        ijk = ((x + 1.0) * 0.5 * cells).floor().long().clamp(0, cells - 1)
+        flat = (ijk[..., 0] * cells + ijk[..., 1]) * cells + ijk[..., 2]
+        vw = ok.to(normals.dtype)
+        sums = normals.new_zeros(b, cells ** 3, 3).scatter_add_(1, flat[..., None].expand(b, n, 3),
+                                                               normals * vw[..., None])
+        counts = normals.new_zeros(b, cells ** 3).scatter_add_(1, flat, vw)
+        parts.append((sums / counts.clamp_min(1.0)[..., None]).reshape(b, -1))
+    return torch.cat(parts, dim=1)
