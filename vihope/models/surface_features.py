@@ -30,13 +30,18 @@ import torch
 
 from vihope.models.inputs import PartialCloud
 
-__all__ = ["NORMAL_DIRECTIONS", "NORMAL_KAPPA", "NORMAL_RADIUS", "NORMAL_DEPTH_JUMP", "surface_feature_dim", "fibonacci_directions",
-           "surface_normals", "surface_feature"]
+__all__ = ["NORMAL_DIRECTIONS", "NORMAL_KAPPA", "NORMAL_RADIUS", "NORMAL_DEPTH_JUMP", "surface_feature_dim",
+           "fibonacci_directions", "surface_normals", "surface_feature"]
 
+#: Bins of the normal histogram (directions on a Fibonacci sphere; neighbours about 36 deg apart).
 NORMAL_DIRECTIONS = 32
+#: Concentration of the histogram's soft assignment (a weight falls to 1/e at about 24 deg).
 NORMAL_KAPPA = 12.0
+#: Half side (pixels) of the image window whose points a normal's plane is fitted to (5 x 5).
 NORMAL_RADIUS = 2
+#: Neighbours more than this far in depth (m) from the point are across an edge and left out.
 NORMAL_DEPTH_JUMP = 0.01
+#: Moment values: the normals' second moments (6), the cloud's second (6) and third (10).
 _MOMENTS = 6 + 6 + 10
 
 
