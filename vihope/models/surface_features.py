@@ -28,6 +28,7 @@ import math
 
 import torch
 
+from vihope.models.color_grid import binned_colors
 from vihope.models.inputs import PartialCloud
 
 __all__ = ["NORMAL_DIRECTIONS", "NORMAL_KAPPA", "NORMAL_RADIUS", "NORMAL_DEPTH_JUMP", "surface_feature_dim",
@@ -60,7 +61,8 @@ def fibonacci_directions(n: int) -> torch.Tensor:
 
 
 def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor,
-                    radius: int = NORMAL_RADIUS, depth_jump: float = NORMAL_DEPTH_JUMP) -> tuple[torch.Tensor, torch.Tensor]:
+                    radius: int = NORMAL_RADIUS, depth_jump: float = NORMAL_DEPTH_JUMP
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
     """Normals of back-projected depth points from their image neighbours.
 
     The depth points are pixels of the depth image (:func:`vihope.geometry.backproject_depth`), so a
@@ -157,13 +159,7 @@ def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: 
     centred = x - (w[..., None] * x).sum(dim=1, keepdim=True)
     second = _sym_upper(torch.einsum("bn,bni,bnj->bij", w, centred, centred))
     parts = [hist, tensor, second, _third_moments(centred, w)]
-    if cells:
-        b, n, _ = x.shape
-        ijk = ((x + 1.0) * 0.5 * cells).floor().long().clamp(0, cells - 1)
-        flat = (ijk[..., 0] * cells + ijk[..., 1]) * cells + ijk[..., 2]
-        vw = ok.to(normals.dtype)
-        sums = normals.new_zeros(b, cells ** 3, 3).scatter_add_(1, flat[..., None].expand(b, n, 3),
-                                                               normals * vw[..., None])
-        counts = normals.new_zeros(b, cells ** 3).scatter_add_(1, flat, vw)
-        parts.append((sums / counts.clamp_min(1.0)[..., None]).reshape(b, -1))
+    if cells:   # each cell's mean normal: the colour grid's binning, with normals for colours
+        b = x.shape[0]
+        parts.append(binned_colors(x, ok, normals, cells, extent=1.0).reshape(b, cells ** 3, 4)[..., :3].reshape(b, -1))
     return torch.cat(parts, dim=1)
