@@ -84,6 +84,7 @@ def test_feature_terms_on_a_rendered_object():
     cloud = partial_cloud(batch)
     feat = surface_feature(batch, cloud, cells=2)
     assert feat.shape == (2, surface_feature_dim(2)) and torch.isfinite(feat).all()
+    assert surface_feature_dim(-1) == 0 and surface_feature_dim(0) == NORMAL_DIRECTIONS + 22
     hist, tensor = feat[:, :NORMAL_DIRECTIONS], feat[:, NORMAL_DIRECTIONS:NORMAL_DIRECTIONS + 6]
     torch.testing.assert_close(hist.sum(dim=1), torch.ones(2))           # a distribution over directions
     torch.testing.assert_close(tensor[:, [0, 3, 5]].sum(dim=1), torch.ones(2))   # trace E[n n^T] = 1

@@ -47,8 +47,9 @@ _MOMENTS = 6 + 6 + 10
 
 
 def surface_feature_dim(cells: int) -> int:
-    """Length of :func:`surface_feature` for ``cells`` per axis (0 = no per-cell normals)."""
-    return NORMAL_DIRECTIONS + _MOMENTS + 3 * cells ** 3
+    """Length of :func:`surface_feature` for ``cells`` per axis (0 = no per-cell normals; -1, the
+    feature off: 0)."""
+    return 0 if cells < 0 else NORMAL_DIRECTIONS + _MOMENTS + 3 * cells ** 3
 
 
 def fibonacci_directions(n: int) -> torch.Tensor:
@@ -58,6 +59,10 @@ def fibonacci_directions(n: int) -> torch.Tensor:
     r = torch.sqrt(1.0 - z * z)
     phi = i * math.pi * (3.0 - math.sqrt(5.0))
     return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], dim=1).float()
+
+
+#: The histogram's directions, computed once (the feature runs on every frame).
+_DIRECTIONS = fibonacci_directions(NORMAL_DIRECTIONS)
 
 
 def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor,
@@ -147,7 +152,7 @@ def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: 
     normals, ok = surface_normals(cloud.points, visible, batch["K"], batch["crop_box"])
     wn = ok.to(normals.dtype)
     wn = wn / wn.sum(dim=1, keepdim=True).clamp_min(1.0)
-    dirs = fibonacci_directions(NORMAL_DIRECTIONS).to(normals)
+    dirs = _DIRECTIONS.to(normals)
     soft = torch.softmax(NORMAL_KAPPA * normals @ dirs.T, dim=-1)        # (B, N, D)
     hist = (wn[..., None] * soft).sum(dim=1)
     normals = torch.where(ok[..., None], normals, torch.zeros_like(normals))

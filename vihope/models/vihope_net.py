@@ -53,9 +53,8 @@ class ViHOPENet(nn.Module):
         if config.image_pose_head:   # the image stage's auxiliary head: f_i -> 6-D rotation
             self.image_pose_head = mlp(config.image_feature_dim, (256,), 6)
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
-        self._surface_dim = surface_feature_dim(config.surface_grid) if config.surface_grid >= 0 else 0
-        self.heads = build_pose_heads(2 * lat + f_dim + 4 + self._surface_dim + color_grid_dim(config.color_grid),
-                                      config)
+        self.heads = build_pose_heads(2 * lat + f_dim + 4 + surface_feature_dim(config.surface_grid)
+                                      + color_grid_dim(config.color_grid), config)
 
     def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""
@@ -92,7 +91,7 @@ class ViHOPENet(nn.Module):
         """``[start, stop)`` of ``mu^p, sigma^p`` (metres) and the surface orientation (when on) in
         :meth:`head_features`: the weight-free columns z-scored without a floor."""
         start = self.config.latent_dim + (0 if self.config.no_vis_mlp else self.config.image_feature_dim)
-        return start, start + 4 + self._surface_dim
+        return start, start + 4 + surface_feature_dim(self.config.surface_grid)
 
     def head_features(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, D)`` pose-head input ``concat(l̂^c, f_i, mu^p, sigma^p[, surface], l^p[, colour grid])``
