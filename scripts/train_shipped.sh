@@ -98,6 +98,13 @@ vihope-train --data data/vihope_x2 --preset default --threads 2 --no-progress --
              --lr-e2e 2e-4 --alpha-e2e 300 --lr-schedule cosine --init-from $R/vihope_r16_x2_color_s0/model.pt --seed 0
 REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r17_x2_color "1 2 3" --color-grid 4
 vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r17_e2e_x2/model.pt $R/vihope_r17_x2_color_s{1,2,3}/model.pt
+# release 18 (session 22; the heads were trained in session 21): four refit heads that read the colour grid and
+# the depth cloud's surface orientation (--surface-grid 4), on release 17's network, on data/vihope_x2. Session 21
+# warm-started them from release 17's file (assets/checkpoints/vihope_default.pt at this point), whose modules
+# outside the heads are its end-to-end snapshot's: the same weights as $R/vihope_r17_e2e_x2/stage_e2e.pt here
+REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r18_x2_surface "0 1 2 3" --color-grid 4 --surface-grid 4 \
+             --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
+vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r18_x2_surface_s{0,1,2,3}/model.pt
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
@@ -163,7 +170,7 @@ vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --thre
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
 # the filters, each tuned on validation seeds: the shared one (methods without their own: ViTa-style,
-# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16 and 17; face consensus was tried in session 10 and not
+# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16, 17 and 18; face consensus was tried in session 10 and not
 # adopted, see the file's note), and, with face consensus in the grid on the full suite's 220
 # validation trajectories (session 10), the refiner's and the oracle's
 vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json

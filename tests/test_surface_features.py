@@ -100,6 +100,26 @@ def test_feature_terms_on_a_rendered_object():
         surface_feature(batch, cloud, cells=-1)
 
 
+
+def test_cloud_moments_match_a_direct_computation():
+    # the feature's moment columns against numpy on the visible depth points of two rendered frames
+    est = ViHOPE(build_model(ModelConfig(), seed=0).eval(), ModelConfig(), PC)
+    batch = est._batch([_frame(0), _frame(3)])
+    cloud = partial_cloud(batch)
+    feat = surface_feature(batch, cloud, cells=0).double().numpy()
+    visible = (cloud.valid & ~cloud.is_tactile).numpy()
+    x_all = cloud.normalized().double().numpy()
+    upper2 = [(i, j) for i in range(3) for j in range(i, 3)]
+    upper3 = [(i, j, k) for i in range(3) for j in range(i, 3) for k in range(j, 3)]
+    start = NORMAL_DIRECTIONS + 6
+    for b in range(2):
+        x = x_all[b][visible[b]]
+        c = x - x.mean(axis=0)
+        second = [np.mean(c[:, i] * c[:, j]) for i, j in upper2]
+        third = [np.mean(c[:, i] * c[:, j] * c[:, k]) for i, j, k in upper3]
+        np.testing.assert_allclose(feat[b, start:start + 6], second, atol=1e-6)
+        np.testing.assert_allclose(feat[b, start + 6:start + 16], third, atol=1e-6)
+
 def test_network_reads_the_surface_as_metric_columns_and_round_trips(tmp_path):
     plain = build_model(ModelConfig(), seed=0)
     config = ModelConfig(surface_grid=1, color_grid=2)

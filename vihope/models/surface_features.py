@@ -112,8 +112,11 @@ def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, 
     count = w.sum(dim=2)
     pw = nb * w[..., None]
     mean = pw.sum(dim=2) / count.clamp_min(1.0)[..., None]                     # (B, N, 3)
-    cov = torch.einsum("bnwi,bnwj->bnij", pw, nb) - count[..., None, None] * mean[..., :, None] * mean[..., None, :]
-    sxx, syy, sxy, sxz, syz = cov[..., 0, 0], cov[..., 1, 1], cov[..., 0, 1], cov[..., 0, 2], cov[..., 1, 2]
+    # the five entries of the neighbours' scatter matrix the plane needs, as products summed over the window
+    # (a batched 3 x 3 matrix product per point is several times slower here)
+    def scatter(i: int, j: int) -> torch.Tensor:
+        return (pw[..., i] * nb[..., j]).sum(dim=2) - count * mean[..., i] * mean[..., j]
+    sxx, syy, sxy, sxz, syz = scatter(0, 0), scatter(1, 1), scatter(0, 1), scatter(0, 2), scatter(1, 2)
     det = sxx * syy - sxy * sxy
     ok = inside & (count >= 3) & (det > 1e-6 * (sxx + syy).clamp_min(1e-30) ** 2)
     safe = torch.where(ok, det, torch.ones_like(det))
@@ -129,10 +132,20 @@ def _sym_upper(m: torch.Tensor) -> torch.Tensor:
     return m[:, r, c]
 
 
+def _second_moments(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``(B, 6)`` mean ``x_i x_j`` (i <= j) of ``x (B, N, 3)`` under weights ``w (B, N)``: one matrix product."""
+    return _sym_upper((w[..., None] * x).transpose(1, 2) @ x)
+
+
+#: ``(i, j, k)``, i <= j <= k, as indices into the flattened ``(3, 3, 3)`` third-moment tensor.
+_THIRD = torch.tensor([9 * i + 3 * j + k for i in range(3) for j in range(i, 3) for k in range(j, 3)])
+
+
 def _third_moments(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``(B, 10)`` mean ``x_i x_j x_k`` (i <= j <= k) of ``x (B, N, 3)`` under weights ``w (B, N)`` summing to 1."""
-    idx = [(i, j, k) for i in range(3) for j in range(i, 3) for k in range(j, 3)]
-    return torch.stack([(w * x[..., i] * x[..., j] * x[..., k]).sum(dim=1) for i, j, k in idx], dim=1)
+    b, n, _ = x.shape
+    pairs = ((w[..., None] * x)[..., :, None] * x[..., None, :]).reshape(b, n, 9)     # w x_i x_j
+    return (pairs.transpose(1, 2) @ x).reshape(b, 27)[:, _THIRD.to(x.device)]
 
 
 def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int = 0) -> torch.Tensor:
@@ -156,13 +169,13 @@ def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: 
     soft = torch.softmax(NORMAL_KAPPA * normals @ dirs.T, dim=-1)        # (B, N, D)
     hist = (wn[..., None] * soft).sum(dim=1)
     normals = torch.where(ok[..., None], normals, torch.zeros_like(normals))
-    tensor = _sym_upper(torch.einsum("bn,bni,bnj->bij", wn, normals, normals))
+    tensor = _second_moments(normals, wn)
     w = visible.to(normals.dtype)
     w = w / w.sum(dim=1, keepdim=True).clamp_min(1.0)                    # (B, N), sums to 1 (or 0)
     x = cloud.normalized()
     x = torch.where(visible[..., None], x, torch.zeros_like(x))
     centred = x - (w[..., None] * x).sum(dim=1, keepdim=True)
-    second = _sym_upper(torch.einsum("bn,bni,bnj->bij", w, centred, centred))
+    second = _second_moments(centred, w)
     parts = [hist, tensor, second, _third_moments(centred, w)]
     if cells:   # each cell's mean normal: the colour grid's binning, with normals for colours
         b = x.shape[0]
