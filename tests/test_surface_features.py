@@ -100,7 +100,6 @@ def test_feature_terms_on_a_rendered_object():
         surface_feature(batch, cloud, cells=-1)
 
 
-
 def test_cloud_moments_match_a_direct_computation():
     # the feature's moment columns against numpy on the visible depth points of two rendered frames
     est = ViHOPE(build_model(ModelConfig(), seed=0).eval(), ModelConfig(), PC)
@@ -119,6 +118,7 @@ def test_cloud_moments_match_a_direct_computation():
         third = [np.mean(c[:, i] * c[:, j] * c[:, k]) for i, j, k in upper3]
         np.testing.assert_allclose(feat[b, start:start + 6], second, atol=1e-6)
         np.testing.assert_allclose(feat[b, start + 6:start + 16], third, atol=1e-6)
+
 
 def test_network_reads_the_surface_as_metric_columns_and_round_trips(tmp_path):
     plain = build_model(ModelConfig(), seed=0)

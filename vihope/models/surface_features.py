@@ -113,7 +113,7 @@ def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, 
     pw = nb * w[..., None]
     mean = pw.sum(dim=2) / count.clamp_min(1.0)[..., None]                     # (B, N, 3)
     # the five entries of the neighbours' scatter matrix the plane needs, as products summed over the window
-    # (a batched 3 x 3 matrix product per point is several times slower here)
+    # (a batched 3 x 3 matrix product per point, einsum's bmm, took 1.7 times as long on 1,280 points)
     def scatter(i: int, j: int) -> torch.Tensor:
         return (pw[..., i] * nb[..., j]).sum(dim=2) - count * mean[..., i] * mean[..., j]
     sxx, syy, sxy, sxz, syz = scatter(0, 0), scatter(1, 1), scatter(0, 1), scatter(0, 2), scatter(1, 2)
