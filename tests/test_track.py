@@ -193,6 +193,31 @@ def test_no_sweeps_runs_the_main_table_alone(tmp_path, capsys):
     assert "| ICP | raw |" in capsys.readouterr().out
 
 
+
+def test_method_selection_runs_those_methods_alone_on_the_same_frames(tmp_path):
+    """``--method NAME`` (``methods=[...]``) runs only the named methods of a suite, on the frames the
+    whole suite sees, with the rows the whole run gives them; an unknown name is refused with the choices."""
+    from vihope_env.bench.track import run_track
+    from vihope_env.cli.bench import main
+
+    oracle = '[[methods]]\nname = "oracle, noisy"\nkind = "oracle"\nrotation_noise_deg = 1.0\n'
+    text = SWEEP[:SWEEP.index("[[methods]]")] + '[[methods]]\nname = "ICP"\nkind = "icp"\n' + oracle
+    path = tmp_path / "two.toml"
+    path.write_text(text)
+    both = run_track(str(path), tmp_path / "both", progress=False, sweeps=False)
+    assert set(both["methods"]) == {"ICP", "oracle, noisy"}
+    assert main(["track", "--suite", str(path), "--out", str(tmp_path / "one"), "--no-progress", "--no-sweeps",
+                 "--method", "oracle, noisy"]) == 0
+    one = json.loads((tmp_path / "one" / "results.json").read_text())
+    assert list(one["methods"]) == ["oracle, noisy"] and one["frames"] == both["frames"]
+    assert one["provenance"]["frames"] == both["provenance"]["frames"]
+    both = json.loads((tmp_path / "both" / "results.json").read_text())
+    for filt in ("raw", "filtered"):
+        assert one["methods"]["oracle, noisy"][filt]["angular_sym"] == both["methods"]["oracle, noisy"][filt]["angular_sym"]
+    assert '--no-sweeps --method "oracle, noisy"`' in (tmp_path / "one" / "report.md").read_text()
+    with pytest.raises(ValueError, match=r"--method \['ICP2'\]: suite .* has no such method; choose from \['ICP'"):
+        run_track(str(path), tmp_path / "bad", progress=False, methods=["ICP2"])
+
 def test_a_method_can_bring_its_own_filter_config(tmp_path):
     """A method's ``filter_config`` drives its filtered run alone: two identical oracles, one with a
     filter that never gates (so it follows every flip), give the same raw errors and different

@@ -12,7 +12,7 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -72,13 +72,15 @@ def _method_filter_path(spec) -> str:
 
 
 def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | None = None,
-              progress: bool = True, sweeps: bool = True) -> dict[str, Any]:
+              progress: bool = True, sweeps: bool = True, methods: Sequence[str] | None = None) -> dict[str, Any]:
     """Run the suite and write the report folder; returns the results dict (also in results.json).
 
     ``filter_config_path``: the JSON of PoseFilterConfig fields every method's filtered run uses,
     unless the method names its own ``filter_config`` in the suite (None = PoseFilterConfig defaults).
     ``sweeps=False`` runs the main table alone: the suite's first tactile resolution and no
     tactile-budget sweep (on the standard and full suites the sweeps cost several times the table).
+    ``methods`` runs only the suite's methods of those names (None = all), on the same frames: a new
+    release's rows beside an earlier run's other rows, without rerunning them.
     """
     from tqdm import tqdm
 
@@ -88,6 +90,13 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     if not sweeps:
         suite = dataclasses.replace(suite, tactile_resolutions=suite.tactile_resolutions[:1],
                                     tactile_point_budgets=())
+    selected = None if methods is None else list(methods)
+    if selected is not None:
+        names = [spec.name for spec in suite.methods]
+        unknown = [m for m in selected if m not in names]
+        if unknown:
+            raise ValueError(f"--method {unknown}: suite {suite.name} has no such method; choose from {names}")
+        suite = dataclasses.replace(suite, methods=tuple(spec for spec in suite.methods if spec.name in selected))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -162,6 +171,7 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     in_sweep = _sweep_indices(trajs, suite.sweep_trajectories)
     results["sweep_trajectories"] = len(in_sweep)
     results["sweeps"] = sweeps
+    results["methods_selected"] = selected
     sweep_trajs = [trajs[i] for i in in_sweep]
     sweep_raw = {name: [errs["raw"][i] for i in in_sweep] for name, errs in per_method_errors.items()}
     bar = tqdm(total=_sweep_size(suite, methods, sweep_trajs), desc="sweeps", disable=not progress)
@@ -288,6 +298,8 @@ def add_track_command(sub) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--no-sweeps", action="store_true",
                    help="the main table alone: the suite's first tactile resolution, no tactile-budget sweep")
+    p.add_argument("--method", action="append", default=None, metavar="NAME",
+                   help="run only this method of the suite (repeat for several; default: all), on the same frames")
 
     def _run(args: argparse.Namespace) -> int:
         out = args.out or f"runs/track_{Path(args.suite).stem}"
@@ -298,7 +310,8 @@ def add_track_command(sub) -> None:
                 filter_cfg = str(resource_path("assets", "filter/pose_filter_tuned.json"))
             except FileNotFoundError:
                 filter_cfg = None
-        results = run_track(args.suite, out, filter_cfg, progress=not args.no_progress, sweeps=not args.no_sweeps)
+        results = run_track(args.suite, out, filter_cfg, progress=not args.no_progress, sweeps=not args.no_sweeps,
+                            methods=args.method)
         report = (Path(out) / "report.md").read_text()
         print(report)
         print(f"report: {Path(out) / 'report.md'}  plots + results.json in {out}/", file=sys.stderr)

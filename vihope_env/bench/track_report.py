@@ -21,7 +21,8 @@ def render_report(results: dict[str, Any], suite) -> str:
     """The Markdown report of :func:`run_track` results."""
     lines = [f"# Tracking benchmark: suite `{suite.name}`", "", suite.description, "",
              f"Command: `vihope-bench track --suite {suite.name}"
-             f"{'' if results.get('sweeps', True) else ' --no-sweeps'}`  ",
+             f"{'' if results.get('sweeps', True) else ' --no-sweeps'}"
+             + "".join(f' --method "{m}"' for m in results.get("methods_selected") or ()) + "`  ",
              f"{results['trajectories']} held-out trajectories ({suite.seed_split} seeds), {results['frames']} frames, "
              f"{results['dropped']} dropped; objects: {', '.join(suite.objects)}; tactile {suite.tactile_resolutions[0]}x"
              f"{suite.tactile_resolutions[0]}; "
