@@ -126,9 +126,13 @@ def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, 
     return normal / normal.norm(dim=-1, keepdim=True), ok
 
 
+#: Row and column indices of a 3 x 3 matrix's upper triangle, computed once (used on every frame).
+_UPPER = torch.triu_indices(3, 3)
+
+
 def _sym_upper(m: torch.Tensor) -> torch.Tensor:
     """``(B, 3, 3)`` -> ``(B, 6)`` upper triangle."""
-    r, c = torch.triu_indices(3, 3)
+    r, c = _UPPER.to(m.device)
     return m[:, r, c]
 
 
