@@ -83,6 +83,9 @@ def test_ensemble_of_copies_equals_one_head_and_positions_average():
             torch.testing.assert_close(positions[:, k], p_k)
             torch.testing.assert_close(quats[:, k], q_k)
         torch.testing.assert_close(ens(x, mu, sigma)[0], positions.mean(dim=1))
+        one_row = ens.member_outputs(x[:1], mu[:1], sigma[:1])    # batch 1 takes one wide product instead
+        torch.testing.assert_close(one_row[0], positions[:1])
+        torch.testing.assert_close(one_row[1], quats[:1])
     ens.double()        # the stacked weights follow a change of dtype (or device)
     with torch.no_grad():
         torch.testing.assert_close(ens(x.double(), mu.double(), sigma.double())[0], positions.double().mean(dim=1))
@@ -92,6 +95,8 @@ def test_ensemble_of_copies_equals_one_head_and_positions_average():
         ens.reset_parameters(seed=1)
     with pytest.raises(ValueError, match=">= 2 members"):
         PoseHeadEnsemble(1, 12, (16, 8))
+    with pytest.raises(ValueError, match="at least one hidden layer"):
+        PoseHeadEnsemble(2, 12, ())
 
 
 @pytest.mark.parametrize("kw, match", [

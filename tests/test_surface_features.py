@@ -10,8 +10,8 @@ from vihope.estimator import ViHOPE
 from vihope.geometry import backproject_depth
 from vihope.models import ModelConfig, build_model
 from vihope.models.inputs import partial_cloud
-from vihope.models.surface_features import (NORMAL_DIRECTIONS, fibonacci_directions, surface_feature,
-                                            surface_feature_dim, surface_normals)
+from vihope.models.surface_features import (NORMAL_DEPTH_JUMP, NORMAL_DIRECTIONS, NORMAL_RADIUS, fibonacci_directions,
+                                            surface_feature, surface_feature_dim, surface_normals)
 from vihope.preprocess import PreprocessConfig, crop_box_from_mask
 
 PC = PreprocessConfig(crop_size=32, max_depth_points=256, max_tactile_points=64)
@@ -62,6 +62,38 @@ def test_normals_leave_out_neighbours_across_a_depth_edge():
     lone[60, 60] = True
     _, ok_lone = _normals(backproject_depth(np.where(lone, 0.4, 0.0).astype(np.float32), K, lone), lone, K)
     assert not ok_lone.any()
+
+
+def test_normals_match_a_direct_plane_fit_on_rendered_frames():
+    # a batch of two rendered frames (padded rows included) against a brute-force fit per point: the
+    # neighbours are the visible points within NORMAL_RADIUS pixels and NORMAL_DEPTH_JUMP of its depth
+    est = ViHOPE(build_model(ModelConfig(), seed=0).eval(), ModelConfig(), PC)
+    batch = est._batch([_frame(0), _frame(2)])
+    cloud = partial_cloud(batch)
+    visible = cloud.valid & ~cloud.is_tactile
+    normals, ok = surface_normals(cloud.points, visible, batch["K"], batch["crop_box"])
+    for b in range(2):
+        pts = cloud.points[b].double().numpy()
+        vis = visible[b].numpy()
+        K = batch["K"][b].double().numpy()
+        u = np.round(K[0, 0] * pts[:, 0] / pts[:, 2] + K[0, 2])
+        v = np.round(K[1, 1] * pts[:, 1] / pts[:, 2] + K[1, 2])
+        fitted = 0
+        for i in np.flatnonzero(vis):
+            near = (vis & (np.abs(u - u[i]) <= NORMAL_RADIUS) & (np.abs(v - v[i]) <= NORMAL_RADIUS)
+                    & (np.abs(pts[:, 2] - pts[i, 2]) < NORMAL_DEPTH_JUMP))
+            local = pts[near] - pts[i]
+            design = np.column_stack([local[:, 0], local[:, 1], np.ones(len(local))])
+            if len(local) < 3 or np.linalg.matrix_rank(design, tol=1e-9) < 3:
+                assert not ok[b, i]
+                continue
+            (a, c, _), *_ = np.linalg.lstsq(design, local[:, 2], rcond=None)
+            expected = np.array([a, c, -1.0]) / np.linalg.norm([a, c, -1.0])
+            assert ok[b, i]
+            np.testing.assert_allclose(normals[b, i].double().numpy(), expected, atol=2e-3)
+            fitted += 1
+        assert fitted > 0.9 * vis.sum()
+        assert not ok[b][~visible[b]].any()
 
 
 def test_fibonacci_directions_are_unit_and_spread():

@@ -70,16 +70,18 @@ def binned_colors(normalized: torch.Tensor, valid: torch.Tensor, colors: torch.T
     return torch.cat([mean, fraction[..., None]], dim=-1).reshape(b, -1)
 
 
-def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int) -> torch.Tensor:
+def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int,
+                       image: torch.Tensor | None = None) -> torch.Tensor:
     """``(B, 4 G^3)`` colour layout of a batch's depth points (see the module docstring).
 
     Reads ``rgb_crop``, ``K`` and ``crop_box`` from ``batch``; ``cloud`` is its :class:`PartialCloud`.
+    ``image``: ``image_tensor(batch["rgb_crop"])`` when the caller has computed it already.
     """
     for key in ("rgb_crop", "K", "crop_box"):
         if key not in batch:
             raise ValueError(f"the colour grid needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
                              f"found keys {sorted(batch)}")
-    image = image_tensor(batch["rgb_crop"])
+    image = image_tensor(batch["rgb_crop"]) if image is None else image
     colors = point_colors(cloud.points, image, batch["K"].to(cloud.points.dtype), batch["crop_box"])
     visible = cloud.valid & ~cloud.is_tactile
     return binned_colors(cloud.normalized(), visible, colors.to(cloud.points.dtype), cells, extent=1.0)

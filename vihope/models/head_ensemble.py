@@ -59,6 +59,8 @@ class PoseHeadEnsemble(nn.Module):
             raise ValueError(f"PoseHeadEnsemble needs an integer >= 2 members, got {members!r}")
         if not 0.0 <= float(inlier_deg) <= 180.0:
             raise ValueError(f"inlier_deg must be in [0, 180], got {inlier_deg!r}")
+        if not hidden:
+            raise ValueError("PoseHeadEnsemble needs at least one hidden layer (head_hidden), got none")
         self.inlier_deg = float(inlier_deg)
         self.members = nn.ModuleList(PoseHeads(in_dim, hidden, rotation_representation) for _ in range(members))
         self.in_dim = in_dim
@@ -68,34 +70,58 @@ class PoseHeadEnsemble(nn.Module):
     def member_outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                        ) -> tuple[torch.Tensor, torch.Tensor]:
         """Every member's ``(positions (B, K, 3) m, quaternions (B, K, 4))``: what each member's own
-        forward pass gives, computed for all members at once (one batched matmul a layer)."""
+        forward pass gives, computed for all members at once (:meth:`_fused`)."""
         if features.ndim != 2 or features.shape[1] != self.in_dim:
             raise ValueError(f"PoseHeadEnsemble expects (B, {self.in_dim}) features, got {tuple(features.shape)}")
-        mean = torch.stack([m.input_mean for m in self.members])[:, None]          # (K, 1, D)
-        std = torch.stack([m.input_std for m in self.members])[:, None]
-        z = (features[None] - mean) / std                                          # (K, B, D)
-        translation, rotation = self._stacked()
-        residual = _stacked_mlp(translation, z)                                    # (K, B, 3)
+        first_weight, first_bias, middle, last_translation, last_rotation = self._fused()
+        k, b = len(self.members), features.shape[0]
+        if b == 1:      # one product of the (1, D) row with all first layers (see _fused)
+            hidden = torch.addmm(first_bias, features, first_weight).reshape(2 * k, 1, -1)       # (2K, 1, H)
+        else:           # the same weights as 2K (D, H) matrices, a view: faster than one wide product here
+            per_mlp = first_weight.view(first_weight.shape[0], 2 * k, -1).transpose(0, 1)      # (2K, D, H)
+            hidden = torch.baddbmm(first_bias.view(2 * k, 1, -1), features.expand(2 * k, b, -1), per_mlp)
+        z = _stacked_mlp(middle, torch.relu(hidden))                               # (2K, B, H')
+        residual = _stacked_mlp(last_translation, z[:k])                           # (K, B, 3)
         position = mu[None] + sigma[None, :, None] * residual
-        quats = rotation_output_to_quat(_stacked_mlp(rotation, z), self.representation)   # (K, B, 4)
+        quats = rotation_output_to_quat(_stacked_mlp(last_rotation, z[k:]), self.representation)   # (K, B, 4)
         return position.transpose(0, 1), quats.transpose(0, 1)
 
-    def _stacked(self) -> tuple[list, list]:
-        """The members' MLP weights stacked per layer (:func:`_stack_mlps`). Kept until a weight changes:
-        written in place (its version counter moves on, as with ``load_state_dict``) or moved to another
-        device or dtype (its storage changes). Rebuilt on every call while gradients flow."""
-        def stack() -> tuple[list, list]:
-            return _stack_mlps([m.translation for m in self.members]), _stack_mlps([m.rotation for m in self.members])
+    def _fused(self) -> tuple:
+        """The 2K MLPs (K translation, then K rotation) in the form :meth:`member_outputs` runs them.
 
-        params = [p for m in self.members for p in (*m.translation.parameters(), *m.rotation.parameters())]
-        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
-            return stack()
-        key = tuple((p.data_ptr(), p._version) for p in params)
-        if getattr(self, "_stack_key", None) != key:
+        All first layers read the same features, so they are one ``(D, 2K * H)`` matrix with each
+        member's input standardisation folded in (``W (x - m) / s = (W / s) x - (W / s) m``, folded in
+        float64). At batch 1, where reading the weights (about 19 MB for four members) bounds the
+        time, one product of the row with that matrix is faster than the members' batched products;
+        at batch 32 the batched products of its ``(2K, D, H)`` view are. Then the later hidden
+        layers stacked 2K deep and the two output layers K deep (:func:`_stack_mlps`):
+        ``(first_weight, first_bias, middle, last_translation, last_rotation)``.
+
+        Kept until a weight or an input statistic changes: written in place (its version counter
+        moves on, as with ``load_state_dict``) or moved to another device or dtype (its storage
+        changes). Rebuilt on every call while gradients flow.
+        """
+        def fuse() -> tuple:
+            mlps = [m.translation for m in self.members] + [m.rotation for m in self.members]
+            stats = [(m.input_mean, m.input_std) for m in self.members] * 2
+            weights, biases = [], []
+            for net, (mean, std) in zip(mlps, stats):
+                w = net[0].weight / std                                          # (H, D)
+                biases.append(net[0].bias - (w.double() @ mean.double()).to(w.dtype))
+                weights.append(w)
+            k = len(self.members)
+            return (torch.cat(weights).t().contiguous(), torch.cat(biases), _stack_mlps([n[2:-1] for n in mlps]),
+                    _stack_mlps([n[-1:] for n in mlps[:k]]), _stack_mlps([n[-1:] for n in mlps[k:]]))
+
+        tensors = [t for m in self.members for t in _member_tensors(m)]
+        if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
+            return fuse()
+        key = tuple((t.data_ptr(), t._version) for t in tensors)
+        if getattr(self, "_fused_key", None) != key:
             with torch.no_grad():
-                self._stack_cache = stack()
-            self._stack_key = key
-        return self._stack_cache
+                self._fused_cache = fuse()
+            self._fused_key = key
+        return self._fused_cache
 
     def outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, None]:
@@ -112,6 +138,13 @@ class PoseHeadEnsemble(nn.Module):
     def reset_parameters(self, seed: int) -> None:
         raise ValueError("a pose-head ensemble is not trained as one: refit single-head models from one snapshot "
                          "with different --seed values and merge them with vihope-ensemble")
+
+
+def _member_tensors(member: PoseHeads) -> list[torch.Tensor]:
+    """A member's input statistics and MLP weights, read as attributes (``parameters()`` walks the
+    module tree, a cost paid on every batch-1 estimate)."""
+    layers = [layer for net in (member.translation, member.rotation) for layer in net if isinstance(layer, nn.Linear)]
+    return [member.input_mean, member.input_std, *(t for layer in layers for t in (layer.weight, layer.bias))]
 
 
 def _stack_mlps(mlps: list[nn.Sequential]) -> list[tuple[torch.Tensor, torch.Tensor] | None]:

@@ -85,38 +85,40 @@ def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, 
         neighbours not on one line (or the row is invalid); those normals are garbage.
     """
     b, n, _ = points.shape
-    dtype = points.dtype
+    dtype, device = points.dtype, points.device
     z = points[..., 2].clamp_min(1e-6)
     K = K.to(dtype)
     u = torch.round(K[:, None, 0, 0] * points[..., 0] / z + K[:, None, 0, 2]).long() - crop_box[:, None, 0].long()
     v = torch.round(K[:, None, 1, 1] * points[..., 1] / z + K[:, None, 1, 2]).long() - crop_box[:, None, 1].long()
     side = int((crop_box[:, 2] - crop_box[:, 0]).max().clamp_min(1))
     inside = valid & (u >= 0) & (u < side) & (v >= 0) & (v < side)
-    cells = side * side
-    lin = torch.where(inside, v * side + u, torch.full_like(u, cells))         # invalid rows -> a spare cell
-    grid = torch.full((b, cells + 1), -1, dtype=torch.long, device=points.device)
-    rows = torch.arange(n, device=points.device).expand(b, n)
-    grid.scatter_(1, lin, torch.where(inside, rows, torch.full_like(rows, -1)))
-    grid[:, cells] = -1
-    r = torch.arange(-radius, radius + 1, device=points.device)
-    du, dv = torch.meshgrid(r, r, indexing="xy")
-    du, dv = du.reshape(-1), dv.reshape(-1)                                    # (W,) window offsets
-    nu, nv = u[..., None] + du, v[..., None] + dv                              # (B, N, W)
-    in_grid = inside[..., None] & (nu >= 0) & (nu < side) & (nv >= 0) & (nv < side)
-    nlin = torch.where(in_grid, nv * side + nu, torch.full_like(nu, cells))
-    nrow = torch.gather(grid, 1, nlin.reshape(b, -1)).reshape(b, n, -1)       # (B, N, W), -1 = none
-    present = nrow >= 0
-    nb = torch.gather(points, 1, nrow.clamp_min(0).reshape(b, -1, 1).expand(-1, -1, 3)).reshape(b, n, -1, 3)
-    nb = nb - points[:, :, None, :]                                            # local coordinates (m)
-    w = (present & (nb[..., 2].abs() < depth_jump)).to(dtype)
+    # each sample's pixel grid with a border of `radius` empty cells, so that the window of a point
+    # inside the crop never leaves the grid; a cell holds the row of its point in the flattened batch,
+    # an empty one the spare row b * n, a point far behind every other (no neighbour's depth is close)
+    padded = side + 2 * radius
+    cell = (v + radius) * padded + (u + radius)
+    spare = b * n
+    grid = torch.full((b, padded * padded), spare, dtype=torch.long, device=device)
+    rows = torch.arange(spare, device=device).view(b, n)
+    grid.scatter_(1, torch.where(inside, cell, 0), torch.where(inside, rows, spare))   # cell 0: a border corner
+    r = torch.arange(-radius, radius + 1, device=device)
+    offsets = (r[:, None] * padded + r[None, :]).reshape(-1)                  # (W,) window, row by row
+    centre = torch.where(inside, cell, radius * padded + radius)              # outside points: any in-grid cell
+    nrow = torch.gather(grid, 1, (centre[..., None] + offsets).reshape(b, -1))   # (B, N * W)
+    # coordinates first, (3, ...): the products below pick whole coordinates, contiguous blocks
+    far = points.new_tensor([[0.0], [0.0], [1e6]])
+    flat = torch.cat([points.reshape(-1, 3).t(), far], dim=1)                 # (3, B * N + 1)
+    nb = flat.index_select(1, nrow.reshape(-1)).view(3, b, n, -1) - points.permute(2, 0, 1)[..., None]
+    w = (nb[2].abs() < depth_jump).to(dtype)                                   # (B, N, W); nb: local (m)
     count = w.sum(dim=2)
-    pw = nb * w[..., None]
-    mean = pw.sum(dim=2) / count.clamp_min(1.0)[..., None]                     # (B, N, 3)
-    # the five entries of the neighbours' scatter matrix the plane needs, as products summed over the window
-    # (a batched 3 x 3 matrix product per point, einsum's bmm, took 1.7 times as long on 1,280 points)
-    def scatter(i: int, j: int) -> torch.Tensor:
-        return (pw[..., i] * nb[..., j]).sum(dim=2) - count * mean[..., i] * mean[..., j]
-    sxx, syy, sxy, sxz, syz = scatter(0, 0), scatter(1, 1), scatter(0, 1), scatter(0, 2), scatter(1, 2)
+    pw = nb * w
+    mean = pw.sum(dim=3) / count.clamp_min(1.0)                                # (3, B, N)
+    # the five entries of the neighbours' scatter matrix the plane needs, as products summed over the
+    # window, x and y with themselves and z at once (a batched 3 x 3 matrix product per point,
+    # einsum's bmm, took 1.7 times as long on 1,280 points)
+    sxx, syy = (pw[:2] * nb[:2]).sum(dim=3) - count * mean[:2] * mean[:2]
+    sxz, syz = (pw[:2] * nb[2:]).sum(dim=3) - count * mean[:2] * mean[2:]
+    sxy = (pw[0] * nb[1]).sum(dim=2) - count * mean[0] * mean[1]
     det = sxx * syy - sxy * sxy
     ok = inside & (count >= 3) & (det > 1e-6 * (sxx + syy).clamp_min(1e-30) ** 2)
     safe = torch.where(ok, det, torch.ones_like(det))

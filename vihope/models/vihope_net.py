@@ -71,11 +71,11 @@ class ViHOPENet(nn.Module):
         cfg = self.config
         cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
         vp = cloud.voxels(cfg.voxel.resolution, cfg.voxel.extent)
-        image = batch["rgb_crop"]
-        enc = {"latent_partial": self.encoder(vp), "image_feature": self.image_encoder(image_tensor(image)),
+        image = image_tensor(batch["rgb_crop"])
+        enc = {"latent_partial": self.encoder(vp), "image_feature": self.image_encoder(image),
                "mu": cloud.mu, "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp}
         if cfg.color_grid:
-            enc["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid)
+            enc["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid, image)
         if cfg.surface_grid >= 0:
             enc["surface"] = surface_feature(batch, cloud, cfg.surface_grid)
         return enc
