@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from vihope.filter import (PoseFilter, PoseFilterConfig, fold_to_reference, load_filter_config, score_filter,
-                           tune_filter)
+from vihope.filter import (PoseFilter, PoseFilterConfig, fold_to_reference, load_filter_config, score_candidates,
+                           score_filter, tune_filter)
 from vihope.frame import PoseEstimate
 from vihope.geometry import (
     angular_error,
@@ -336,6 +336,9 @@ def test_tune_filter_prefers_gating_on_flipped_validation_data():
     flip_share = np.mean([not e.valid or np.degrees(angular_error(e.quaternion, p[3:])) > 90
                           for p_t, ests in trajectories for p, e in zip(p_t, ests)])
     assert raw > 180.0 * flip_share * 0.9      # each flip costs about 180 deg on its own
+    scored = score_candidates(trajectories, {"gate_deg": [179.9, 50.0]})    # every candidate, in grid order
+    assert [c.gate_deg for c, _ in scored] == [179.9, 50.0]
+    assert [score for _, score in scored] == [no_gate, gated]
     listed = tune_filter(trajectories, [PoseFilterConfig(gate_deg=179.9), PoseFilterConfig()])
     assert listed == PoseFilterConfig()
     with pytest.raises(ValueError, match="unknown PoseFilterConfig fields"):

@@ -258,6 +258,10 @@ def test_tune_filter_on_a_named_oracle_prefers_face_consensus(tmp_path):
     # 20% independent flips of the scissors: the consensus keeps the right face through runs of them
     assert fields["face_window"] == 40
     assert info["score_tuned"] < info["score_default"] < info["score_raw"]
+    # every grid point with its score, so the winner's margin can be read
+    assert [c["face_window"] for c in info["candidates"]] == [0, 40]
+    assert [c["confirm_frames"] for c in info["candidates"]] == [3, 3]
+    assert info["candidates"][1]["score"] == info["score_tuned"] < info["candidates"][0]["score"]
     with pytest.raises(ValueError, match="no method 'nosuch' to tune on"):
         tune_on_validation(str(path), "nosuch", progress=False)
     only_oracle = TINY[:TINY.index('[[methods]]\nname = "missing"')]

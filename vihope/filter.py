@@ -61,7 +61,8 @@ from vihope.geometry import (
 )
 from vihope.symmetry import Symmetry, flip_hypotheses, fold_to_reference
 
-__all__ = ["PoseFilterConfig", "PoseFilter", "fold_to_reference", "score_filter", "tune_filter", "load_filter_config"]
+__all__ = ["PoseFilterConfig", "PoseFilter", "fold_to_reference", "score_filter", "score_candidates", "tune_filter",
+           "load_filter_config"]
 
 
 def _check_range(name: str, value: float, lo: float, hi: float, lo_open: bool = True) -> None:
@@ -372,4 +373,4 @@ class PoseFilter:
 
 # The tuning helpers live in their own module; re-exported here, where users have imported them from.
 # (At the end: vihope.filter_tuning imports PoseFilter from this module.)
-from vihope.filter_tuning import load_filter_config, score_filter, tune_filter  # noqa: E402
+from vihope.filter_tuning import load_filter_config, score_candidates, score_filter, tune_filter  # noqa: E402

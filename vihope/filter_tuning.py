@@ -21,7 +21,7 @@ from vihope.frame import PoseEstimate
 from vihope.geometry import angular_error
 from vihope.symmetry import Symmetry, fold_to_reference
 
-__all__ = ["score_filter", "tune_filter", "load_filter_config"]
+__all__ = ["score_filter", "score_candidates", "tune_filter", "load_filter_config"]
 
 
 def load_filter_config(path: str | os.PathLike, dt: float | None = None) -> PoseFilterConfig:
@@ -110,6 +110,19 @@ def _expand_candidates(candidates: Sequence[PoseFilterConfig] | Mapping[str, Seq
     return out
 
 
+def score_candidates(trajectories: Sequence[Trajectory],
+                     candidates: Sequence[PoseFilterConfig] | Mapping[str, Sequence],
+                     base: PoseFilterConfig = PoseFilterConfig()) -> list[tuple[PoseFilterConfig, float]]:
+    """Every candidate config with its :func:`score_filter` on ``trajectories``, in the candidates'
+    order (arguments as :func:`tune_filter`): the margin by which the best one wins."""
+    configs = _expand_candidates(candidates, base)
+    if not configs:
+        raise ValueError("candidates is empty: give at least one PoseFilterConfig or one value per field")
+    if not trajectories:
+        raise ValueError("trajectories is empty: give validation (true_poses, estimates) pairs")
+    return [(c, score_filter(c, trajectories)) for c in configs]
+
+
 def tune_filter(trajectories: Sequence[Trajectory],
                 candidates: Sequence[PoseFilterConfig] | Mapping[str, Sequence],
                 base: PoseFilterConfig = PoseFilterConfig()) -> PoseFilterConfig:
@@ -123,10 +136,5 @@ def tune_filter(trajectories: Sequence[Trajectory],
     Returns:
         The best config (the first one among ties).
     """
-    configs = _expand_candidates(candidates, base)
-    if not configs:
-        raise ValueError("candidates is empty: give at least one PoseFilterConfig or one value per field")
-    if not trajectories:
-        raise ValueError("trajectories is empty: give validation (true_poses, estimates) pairs")
-    scores = [score_filter(c, trajectories) for c in configs]
-    return configs[int(np.argmin(scores))]
+    scored = score_candidates(trajectories, candidates, base)
+    return scored[int(np.argmin([score for _, score in scored]))][0]

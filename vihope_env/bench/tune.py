@@ -31,7 +31,7 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     """
     from tqdm import tqdm
 
-    from vihope.filter import PoseFilterConfig, score_filter, tune_filter
+    from vihope.filter import PoseFilterConfig, score_candidates, score_filter
     from vihope_env.bench.rollout import record_trajectories
     from vihope_env.bench.scoring import make_method, run_on_trajectory
     from vihope_env.bench.suite import load_suite
@@ -49,10 +49,13 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     bar.close()
     data = [(t.poses, run_on_trajectory(estimator, t, None)[0], t.symmetry) for t in trajs]
     base = PoseFilterConfig(dt=SimConfig().timestep * SimConfig().n_substeps)
-    best = tune_filter(data, grid or DEFAULT_GRID, base=base)
+    grid = grid or DEFAULT_GRID
+    scored = score_candidates(data, grid, base=base)
+    best, best_score = min(scored, key=lambda cs: cs[1])      # the first among ties, as tune_filter
     info = {"suite": suite.name, "method": specs[0].name, "split": "val", "trajectories": len(trajs),
-            "grid": grid or DEFAULT_GRID, "score_raw": score_filter(None, data),
-            "score_default": score_filter(base, data), "score_tuned": score_filter(best, data)}
+            "grid": grid, "score_raw": score_filter(None, data),
+            "score_default": score_filter(base, data), "score_tuned": best_score,
+            "candidates": [{**{k: getattr(c, k) for k in grid}, "score": score} for c, score in scored]}
     fields = {k: v for k, v in dataclasses.asdict(best).items() if k != "dt"}
     return fields, info
 
