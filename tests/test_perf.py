@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from vihope_env import tactile_kernel
 from vihope_env.bench.perf import run_perf
@@ -154,3 +155,25 @@ def test_filter_update_ms_times_real_updates():
                          valid=True, reason="", latency_ms=1.0) for i in range(10)]
     ms = filter_update_ms(ests, symmetry=None, dt=0.04, repeats=30)
     assert np.isfinite(ms) and ms > 0
+
+
+@pytest.mark.slow
+def test_latency_vs_revision_script_times_this_code_against_a_revision():
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    import vihope_env
+
+    repo = Path(vihope_env.__file__).resolve().parents[1]
+    if not (repo / ".git").exists() or shutil.which("git") is None or not (repo / ".venv/bin/python").exists():
+        pytest.skip("needs a git checkout with its .venv (scripts/setup.sh)")
+    run = subprocess.run(["bash", str(repo / "scripts/latency_vs_revision.sh"), "HEAD", "1", "3", "1"],
+                         capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-2000:]
+    lines = run.stdout.strip().splitlines()
+    assert [line.split()[0] for line in lines[:2]] == ["here", "rev"]     # the first pair: this code first
+    assert all(float(v) > 0 for line in lines[:2] for v in line.split()[1:])
+    assert lines[-1].startswith("batch-1 median: this checkout") and "over 1 pairs" in lines[-1]
+    bad = subprocess.run(["bash", str(repo / "scripts/latency_vs_revision.sh")], capture_output=True, text=True)
+    assert bad.returncode != 0 and "usage" in bad.stderr
