@@ -193,7 +193,6 @@ def test_no_sweeps_runs_the_main_table_alone(tmp_path, capsys):
     assert "| ICP | raw |" in capsys.readouterr().out
 
 
-
 def test_method_selection_runs_those_methods_alone_on_the_same_frames(tmp_path):
     """``--method NAME`` (``methods=[...]``) runs only the named methods of a suite, on the frames the
     whole suite sees, with the rows the whole run gives them; an unknown name is refused with the choices."""
@@ -217,6 +216,7 @@ def test_method_selection_runs_those_methods_alone_on_the_same_frames(tmp_path):
     assert '--no-sweeps --method "oracle, noisy"`' in (tmp_path / "one" / "report.md").read_text()
     with pytest.raises(ValueError, match=r"--method \['ICP2'\]: suite .* has no such method; choose from \['ICP'"):
         run_track(str(path), tmp_path / "bad", progress=False, methods=["ICP2"])
+
 
 def test_a_method_can_bring_its_own_filter_config(tmp_path):
     """A method's ``filter_config`` drives its filtered run alone: two identical oracles, one with a

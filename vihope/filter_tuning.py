@@ -21,7 +21,7 @@ from vihope.frame import PoseEstimate
 from vihope.geometry import angular_error
 from vihope.symmetry import Symmetry, fold_to_reference
 
-__all__ = ["score_filter", "score_candidates", "tune_filter", "load_filter_config"]
+__all__ = ["score_filter", "score_candidates", "best_candidate", "tune_filter", "load_filter_config"]
 
 
 def load_filter_config(path: str | os.PathLike, dt: float | None = None) -> PoseFilterConfig:
@@ -123,6 +123,11 @@ def score_candidates(trajectories: Sequence[Trajectory],
     return [(c, score_filter(c, trajectories)) for c in configs]
 
 
+def best_candidate(scored: Sequence[tuple[PoseFilterConfig, float]]) -> tuple[PoseFilterConfig, float]:
+    """The ``(config, score)`` of :func:`score_candidates` with the lowest score (the first among ties)."""
+    return min(scored, key=lambda config_score: config_score[1])
+
+
 def tune_filter(trajectories: Sequence[Trajectory],
                 candidates: Sequence[PoseFilterConfig] | Mapping[str, Sequence],
                 base: PoseFilterConfig = PoseFilterConfig()) -> PoseFilterConfig:
@@ -136,5 +141,4 @@ def tune_filter(trajectories: Sequence[Trajectory],
     Returns:
         The best config (the first one among ties).
     """
-    scored = score_candidates(trajectories, candidates, base)
-    return scored[int(np.argmin([score for _, score in scored]))][0]
+    return best_candidate(score_candidates(trajectories, candidates, base))[0]

@@ -32,6 +32,7 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     from tqdm import tqdm
 
     from vihope.filter import PoseFilterConfig, score_candidates, score_filter
+    from vihope.filter_tuning import best_candidate
     from vihope_env.bench.rollout import record_trajectories
     from vihope_env.bench.scoring import make_method, run_on_trajectory
     from vihope_env.bench.suite import load_suite
@@ -51,7 +52,7 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     base = PoseFilterConfig(dt=SimConfig().timestep * SimConfig().n_substeps)
     grid = grid or DEFAULT_GRID
     scored = score_candidates(data, grid, base=base)
-    best, best_score = min(scored, key=lambda cs: cs[1])      # the first among ties, as tune_filter
+    best, best_score = best_candidate(scored)
     info = {"suite": suite.name, "method": specs[0].name, "split": "val", "trajectories": len(trajs),
             "grid": grid, "score_raw": score_filter(None, data),
             "score_default": score_filter(base, data), "score_tuned": best_score,
