@@ -255,3 +255,25 @@ def test_report_tells_two_checkpoints_of_one_model_apart():
     names = [r["name"] for r in _with_unique_names(rs)]
     assert names == ["ViHOPE (a/model.pt)", "ViHOPE (b/model.pt) #1", "ViHOPE (b/model.pt) #2", "ViTa-style"]
     assert rs[0]["name"] == "ViHOPE"          # the caller's results are left as they were
+
+
+def test_stage_times_attributes_time_to_the_stage_that_spends_it(ckpt):
+    import time
+
+    from vihope.timing import stage_times
+
+    est = ViHOPE.from_checkpoint(ckpt)
+    slow = est._net.generator.register_forward_hook(lambda module, args, output: time.sleep(0.05))
+    try:
+        res = stage_times(est, _frames(2), n=3, warmup=1)
+    finally:
+        slow.remove()
+    stages = res["stages_ms"]
+    assert {"preprocess", "encoder", "image_encoder", "generator", "heads", "decoder", "rest"} <= set(stages)
+    assert stages["generator"] >= 50 and res["median_ms_batch1"] >= 50
+    assert all(0 <= ms < 50 for name, ms in stages.items() if name != "generator")
+    assert "_batch" not in vars(est) and not est._net.generator._forward_hooks     # everything put back
+    est.decode_voxels = False
+    assert "decoder" not in stage_times(est, _frames(1), n=1, warmup=0)["stages_ms"]
+    with pytest.raises(ValueError, match="needs a ViHOPE estimator"):
+        stage_times(object(), _frames(1))

@@ -213,3 +213,36 @@ def test_extract_rejects_a_single_head_and_a_bad_index(tmp_path, capsys):
 def test_trainer_refuses_to_train_an_ensemble(tmp_path):
     with pytest.raises(ValueError, match="not trained as one.*vihope-ensemble"):
         Trainer(ModelConfig(head_members=2), TrainConfig(), tmp_path / "no_data", tmp_path / "run", progress=False)
+
+
+def test_numpy_6d_conversion_equals_the_torch_one():
+    from vihope.models.head_ensemble import _quats_from_6d
+    from vihope.models.pose_heads import rotation_output_to_quat
+
+    r = torch.randn(256, 6, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    np.testing.assert_allclose(_quats_from_6d(r.numpy()), rotation_output_to_quat(r, "6d").numpy(), atol=1e-12)
+
+
+def test_frozen_ensemble_keeps_its_weights_and_the_estimator_runs_a_frozen_copy():
+    from vihope.models.fusion import inference_copy
+
+    torch.manual_seed(0)
+    ens = PoseHeadEnsemble(2, 12, (16, 8))
+    x, mu, sigma = torch.randn(3, 12), torch.randn(3, 3), torch.rand(3) + 0.5
+    with torch.no_grad():
+        before = ens(x, mu, sigma)
+        ens.freeze()
+        ens.members[0].translation[0].weight.add_(1.0)           # not seen once frozen
+        torch.testing.assert_close(ens(x, mu, sigma), before)
+        ens._frozen = None                                       # unfrozen again: the change shows
+        assert not torch.allclose(ens(x, mu, sigma)[0], before[0])
+    config = ModelConfig(head_members=2)
+    model = build_model(config, seed=0).eval()
+    copy_ = inference_copy(model)
+    assert copy_.heads._frozen is not None and getattr(model.heads, "_frozen", None) is None
+    est = ViHOPE(model, config, PC)
+    assert est._net.heads._frozen is not None
+    batch = est._batch([_frame()])
+    with torch.no_grad():
+        for a, b in zip(model(batch).values(), est._net(batch).values()):
+            torch.testing.assert_close(a.float(), b.float(), atol=2e-4, rtol=1e-4)

@@ -117,8 +117,9 @@ def test_latency_command_reports_estimator_icp_and_filter(capsys):
 
     from vihope_env.cli.bench import main
 
-    assert main(["latency", "-n", "3", "--batch-size", "4"]) == 0
+    assert main(["latency", "-n", "3", "--batch-size", "4", "--stages"]) == 0
     out = json.loads(capsys.readouterr().out)
+    assert {"preprocess", "encoder", "heads", "decoder", "rest"} <= set(out["stages"]["stages_ms"])
     est = out["estimator"]
     assert est["median_ms_batch1"] > 0 and est["p90_ms_batch1"] >= est["median_ms_batch1"]
     assert est["throughput_fps_batch_B"] > 0 and est["n"] == 3

@@ -110,3 +110,19 @@ def test_quat_multiply_rejects_non_quaternions():
     from vihope.geometry import quat_multiply
     with pytest.raises(ValueError, match="last dimension 4"):
         quat_multiply(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+
+
+def test_matrix_to_quat_torch_matches_shepperds_method_near_every_branch():
+    """Rotations by close to 180 deg about x, y and z pick the x, y and z candidates; the identity w."""
+    from vihope.geometry import matrix_to_quat, quat_from_axis_angle, quat_to_matrix
+
+    axes = np.eye(3)
+    q = np.stack([quat_from_axis_angle(axes[i % 3], a) for i, a in enumerate(np.linspace(0.0, np.pi, 40))])
+    m = quat_to_matrix(q)
+    ours = matrix_to_quat_torch(torch.from_numpy(m)).numpy()
+    ref = matrix_to_quat(m)                                          # NumPy, one matrix at a time, w >= 0
+    err = np.minimum(np.abs(ours - ref).max(-1), np.abs(ours + ref).max(-1))
+    assert err.max() < 1e-12
+    assert matrix_to_quat_torch(torch.from_numpy(m.reshape(5, 8, 3, 3))).shape == (5, 8, 4)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3, 3\) matrices"):
+        matrix_to_quat_torch(torch.zeros(4, 9))

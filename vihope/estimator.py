@@ -25,7 +25,7 @@ from torch import nn
 from vihope.checkpoint import DEFAULT_CHECKPOINT, load_model, resolve_checkpoint, shipped_checkpoints
 from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.models import ModelConfig
-from vihope.models.fusion import fuse_batchnorm
+from vihope.models.fusion import inference_copy
 from vihope.models.inputs import MIN_POINTS
 from vihope.preprocess import PreprocessConfig, preprocess_frame
 from vihope.symmetry import Symmetry
@@ -42,7 +42,8 @@ class ViHOPE:
     """A trained estimator (ViHOPE or a baseline) behind ``estimate(frame)``.
 
     Args:
-        model: the network (eval mode is set here; inference runs a copy with BatchNorm folded in).
+        model: the network (eval mode is set here; inference runs a copy with BatchNorm folded in and
+            pose-head ensembles frozen, :func:`vihope.models.fusion.inference_copy`).
         model_config, preprocess_config: from the checkpoint.
         metadata: training metadata (object names, symmetries, metrics, command).
         device: torch device for inference.
@@ -61,7 +62,7 @@ class ViHOPE:
             torch.set_num_threads(num_threads)
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
-        self._net = fuse_batchnorm(self.model)  # same outputs, ~10 % faster at batch 1
+        self._net = inference_copy(self.model)  # BatchNorm folded, heads frozen: same outputs, fewer ops
         self.model_config = model_config
         self.preprocess_config = preprocess_config
         self.metadata = dict(metadata or {})

@@ -16,7 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-__all__ = ["measure_latency", "compare_latency", "time_calls"]
+__all__ = ["measure_latency", "compare_latency", "time_calls", "stage_times"]
 
 
 def _check(frames: Sequence[Any], name: str, **counts: int) -> list:
@@ -96,3 +96,66 @@ def compare_latency(candidate, baseline, frames: Sequence[Any], rounds: int = 5,
     out.update(ratio_median=float(np.median(ratios)), ratio_range=[float(ratios.min()), float(ratios.max())],
                rounds=rounds, per_round=per_round, batch_size=len(frames), torch_threads=torch.get_num_threads())
     return out
+
+
+def stage_times(estimator, frames: Sequence[Any], n: int = 100, warmup: int = 5) -> dict:
+    """Where a :class:`vihope.estimator.ViHOPE`'s batch-1 ``estimate`` spends its time, stage by stage.
+
+    Times ``n`` ``estimate`` calls cycling through ``frames``, and within each call the frame's
+    preprocessing (``preprocess``: cropping, back-projection, stacking into tensors) and every
+    direct sub-module of the network it runs (forward hooks; for ViHOPE ``encoder`` E_AE,
+    ``image_encoder``, ``generator``, ``heads``, ``decoder``). ``rest`` is the call's time outside
+    those: the partial cloud and its voxels, the weight-free colour-grid and surface features, and
+    the conversion of the outputs. Medians are per stage, so they need not add up to the total's.
+
+    Returns:
+        ``{"stages_ms": {stage: median ms}, "median_ms_batch1": total, "n": n}``; a sub-module that
+        never ran (the decoder with ``decode_voxels=False``) is left out.
+    """
+    frames = _check(frames, "stage_times", n=n)
+    net = getattr(estimator, "_net", None)
+    if not isinstance(net, torch.nn.Module) or not callable(getattr(estimator, "_batch", None)):
+        raise ValueError(f"stage_times needs a ViHOPE estimator (one with a network), got {type(estimator).__name__}")
+    spent: dict[str, float] = {}
+    started: dict[str, float] = {}
+
+    def timed(name: str, fn):
+        def call(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] = spent.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+        return call
+
+    def pre_hook(name: str):
+        return lambda module, args: started.__setitem__(name, time.perf_counter())
+
+    def post_hook(name: str):
+        def hook(module, args, output):
+            spent[name] = spent.get(name, 0.0) + (time.perf_counter() - started.pop(name)) * 1e3
+        return hook
+
+    handles = []
+    for name, module in net.named_children():
+        handles += [module.register_forward_pre_hook(pre_hook(name)), module.register_forward_hook(post_hook(name))]
+    estimator._batch = timed("preprocess", estimator._batch)          # an instance attribute, removed below
+    per_stage: dict[str, list[float]] = {}
+    totals = []
+    try:
+        time_calls(estimator.estimate, frames, warmup)
+        for i in range(n):
+            spent.clear()
+            t0 = time.perf_counter()
+            estimator.estimate(frames[i % len(frames)])
+            total = (time.perf_counter() - t0) * 1e3
+            totals.append(total)
+            for name, ms in spent.items():
+                per_stage.setdefault(name, []).append(ms)
+            per_stage.setdefault("rest", []).append(total - sum(spent.values()))
+    finally:
+        del estimator._batch
+        for h in handles:
+            h.remove()
+    return {"stages_ms": {k: float(np.median(v)) for k, v in per_stage.items()},
+            "median_ms_batch1": float(np.median(totals)), "n": n}

@@ -1,6 +1,7 @@
-"""Inference-time folding of BatchNorm into the preceding convolution (same outputs, fewer ops).
+"""The network copy an estimator runs: BatchNorm folded into the preceding convolutions, pose-head
+ensembles frozen (same outputs up to float rounding, fewer ops per frame).
 
-Saves roughly 1 ms of the ~9 ms batch-1 ViHOPE forward on a 2-core CPU.
+Folding saved roughly 1 ms of the ~9 ms batch-1 ViHOPE forward on a 2-core CPU (release 1).
 """
 
 from __future__ import annotations
@@ -10,9 +11,10 @@ import copy
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from vihope.models.head_ensemble import PoseHeadEnsemble
 from vihope.models.image_encoder import BasicBlock
 
-__all__ = ["fuse_batchnorm"]
+__all__ = ["fuse_batchnorm", "inference_copy"]
 
 _CONVS = (nn.Conv1d, nn.Conv2d, nn.Conv3d, nn.ConvTranspose3d)
 _NORMS = (nn.BatchNorm1d, nn.BatchNorm2d, nn.BatchNorm3d)
@@ -36,3 +38,13 @@ def fuse_batchnorm(model: nn.Module) -> nn.Module:
             mod.conv1, mod.bn1 = fuse_conv_bn_eval(mod.conv1, mod.bn1), nn.Identity()
             mod.conv2, mod.bn2 = fuse_conv_bn_eval(mod.conv2, mod.bn2), nn.Identity()
     return fused
+
+
+def inference_copy(model: nn.Module) -> nn.Module:
+    """:func:`fuse_batchnorm` of ``model``, with every :class:`PoseHeadEnsemble` in it frozen
+    (:meth:`PoseHeadEnsemble.freeze`): for inference only, as it will not see later weight changes."""
+    copy_ = fuse_batchnorm(model)
+    for mod in copy_.modules():
+        if isinstance(mod, PoseHeadEnsemble):
+            mod.freeze()
+    return copy_

@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
 from vihope.models.config import ModelConfig
 from vihope.models.pose_heads import PoseHeads, rotation_output_to_quat
-from vihope.models.rotation import mean_quat_torch, normalize_quat_torch
+from vihope.models.rotation import QUAT_CANDIDATE_TABLE
+
+_QUAT_TABLE_NP, _QUAT_CONST_NP = (t.numpy() for t in QUAT_CANDIDATE_TABLE)
 
 __all__ = ["PoseHeadEnsemble", "build_pose_heads", "robust_mean_rotation"]
 
@@ -33,16 +36,42 @@ __all__ = ["PoseHeadEnsemble", "build_pose_heads", "robust_mean_rotation"]
 def robust_mean_rotation(quats: torch.Tensor, inlier_deg: float) -> torch.Tensor:
     """``(B, 4)`` rotation of ``(B, K, 4)`` members' quaternions: the average of the members within
     ``inlier_deg`` of the medoid (the member with the least summed angle to the others; ties: the
-    first). ``inlier_deg`` 0 keeps the medoid alone, 180 averages all."""
+    first). ``inlier_deg`` 0 keeps the medoid alone, 180 averages all. A vote, computed in NumPy
+    float64 (tiny arrays, where NumPy's per-call cost is a fraction of torch's): not differentiable."""
     if quats.ndim != 3 or quats.shape[-1] != 4:
         raise ValueError(f"robust_mean_rotation expects (B, K, 4) quaternions, got {tuple(quats.shape)}")
-    q = normalize_quat_torch(quats.double())
-    angle = 2.0 * torch.arccos(torch.einsum("bki,bli->bkl", q, q).abs().clamp(max=1.0))   # (B, K, K) rad
-    medoid = angle.sum(dim=-1).argmin(dim=-1)                                              # (B,)
-    to_medoid = angle[torch.arange(q.shape[0], device=q.device), medoid]                  # (B, K)
-    inliers = to_medoid <= math.radians(float(inlier_deg)) + 1e-9
-    inliers |= torch.nn.functional.one_hot(medoid, q.shape[1]).bool()                    # the medoid itself
-    return mean_quat_torch(q, inliers.to(q.dtype)).to(quats.dtype)
+    voted = _vote(quats.detach().to("cpu", torch.float64).numpy(), inlier_deg)
+    return torch.from_numpy(voted).to(device=quats.device, dtype=quats.dtype)
+
+
+def _vote(q: np.ndarray, inlier_deg: float) -> np.ndarray:
+    """:func:`robust_mean_rotation` of ``(B, K, 4)`` float64 quaternions, ``(B, 4)`` with ``w >= 0``:
+    medoid by summed angle, inliers within ``inlier_deg`` of it, then the mean of
+    :func:`~vihope.models.rotation.mean_quat_torch` (the top eigenvector of ``sum_k w_k q_k q_k^T``)."""
+    q = q / np.sqrt((q * q).sum(axis=-1, keepdims=True)).clip(min=1e-8)
+    cos_half = np.minimum(np.abs(q @ q.transpose(0, 2, 1)), 1.0)              # (B, K, K) cos(angle / 2)
+    medoid = np.arccos(cos_half).sum(axis=-1).argmin(axis=-1)                  # (B,)
+    rows = np.arange(q.shape[0])
+    to_medoid = 2.0 * np.arccos(cos_half[rows, medoid])                        # (B, K) rad
+    weight = (to_medoid <= math.radians(float(inlier_deg)) + 1e-9).astype(np.float64)
+    weight[rows, medoid] = 1.0                                                 # the medoid itself counts
+    vector = np.linalg.eigh((q * weight[..., None]).transpose(0, 2, 1) @ q)[1][..., -1]   # eigenvalues ascending
+    return np.where(vector[:, :1] < 0.0, -vector, vector)
+
+
+def _quats_from_6d(r: np.ndarray) -> np.ndarray:
+    """NumPy float64 twin of ``rotation_output_to_quat(r, "6d")`` for inference: ``(N, 6)`` -> ``(N, 4)``
+    unit wxyz (Gram-Schmidt as :func:`~vihope.models.rotation.rotation_6d_to_matrix`, then the
+    candidate rows of :func:`~vihope.models.rotation.matrix_to_quat_torch`, from the same table)."""
+    a1, a2 = r[:, :3], r[:, 3:]
+    b1 = a1 / np.sqrt((a1 * a1).sum(axis=1, keepdims=True)).clip(min=1e-8)
+    a2 = a2 - (b1 * a2).sum(axis=1, keepdims=True) * b1
+    b2 = a2 / np.sqrt((a2 * a2).sum(axis=1, keepdims=True)).clip(min=1e-8)
+    b3 = b1[:, [1, 2, 0]] * b2[:, [2, 0, 1]] - b1[:, [2, 0, 1]] * b2[:, [1, 2, 0]]   # b1 x b2
+    flat = np.stack([b1, b2, b3], axis=-1).reshape(-1, 9)                     # columns b1, b2, b3; row-major
+    cands = (flat @ _QUAT_TABLE_NP + _QUAT_CONST_NP).reshape(-1, 4, 4)
+    q = cands[np.arange(cands.shape[0]), cands.diagonal(axis1=1, axis2=2).argmax(axis=1)]
+    return q / np.sqrt((q * q).sum(axis=1, keepdims=True))
 
 
 class PoseHeadEnsemble(nn.Module):
@@ -71,6 +100,12 @@ class PoseHeadEnsemble(nn.Module):
                        ) -> tuple[torch.Tensor, torch.Tensor]:
         """Every member's ``(positions (B, K, 3) m, quaternions (B, K, 4))``: what each member's own
         forward pass gives, computed for all members at once (:meth:`_fused`)."""
+        positions, rotations = self._member_raw(features, mu, sigma)
+        return positions.transpose(0, 1), rotation_output_to_quat(rotations, self.representation).transpose(0, 1)
+
+    def _member_raw(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(positions (K, B, 3) m, raw rotation outputs (K, B, w))`` of every member."""
         if features.ndim != 2 or features.shape[1] != self.in_dim:
             raise ValueError(f"PoseHeadEnsemble expects (B, {self.in_dim}) features, got {tuple(features.shape)}")
         first_weight, first_bias, middle, last_translation, last_rotation = self._fused()
@@ -82,9 +117,7 @@ class PoseHeadEnsemble(nn.Module):
             hidden = torch.baddbmm(first_bias.view(2 * k, 1, -1), features.expand(2 * k, b, -1), per_mlp)
         z = _stacked_mlp(middle, torch.relu(hidden))                               # (2K, B, H')
         residual = _stacked_mlp(last_translation, z[:k])                           # (K, B, 3)
-        position = mu[None] + sigma[None, :, None] * residual
-        quats = rotation_output_to_quat(_stacked_mlp(last_rotation, z[k:]), self.representation)   # (K, B, 4)
-        return position.transpose(0, 1), quats.transpose(0, 1)
+        return mu[None] + sigma[None, :, None] * residual, _stacked_mlp(last_rotation, z[k:])
 
     def _fused(self) -> tuple:
         """The 2K MLPs (K translation, then K rotation) in the form :meth:`member_outputs` runs them.
@@ -99,7 +132,7 @@ class PoseHeadEnsemble(nn.Module):
 
         Kept until a weight or an input statistic changes: written in place (its version counter
         moves on, as with ``load_state_dict``) or moved to another device or dtype (its storage
-        changes). Rebuilt on every call while gradients flow.
+        changes). Rebuilt on every call while gradients flow. Kept for good once :meth:`freeze` ran.
         """
         def fuse() -> tuple:
             mlps = [m.translation for m in self.members] + [m.rotation for m in self.members]
@@ -113,6 +146,9 @@ class PoseHeadEnsemble(nn.Module):
             return (torch.cat(weights).t().contiguous(), torch.cat(biases), _stack_mlps([n[2:-1] for n in mlps]),
                     _stack_mlps([n[-1:] for n in mlps[:k]]), _stack_mlps([n[-1:] for n in mlps[k:]]))
 
+        frozen = getattr(self, "_frozen", None)
+        if frozen is not None:
+            return frozen
         tensors = [t for m in self.members for t in _member_tensors(m)]
         if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
             return fuse()
@@ -123,11 +159,28 @@ class PoseHeadEnsemble(nn.Module):
             self._fused_key = key
         return self._fused_cache
 
+    @torch.no_grad()
+    def freeze(self) -> None:
+        """For an inference-only copy: build the :meth:`_fused` weights now and keep them for good.
+
+        A frozen ensemble no longer reads its members' tensors on each call to see whether one changed
+        (about 70 tensors for four members, on every batch-1 estimate); later changes to its weights,
+        statistics, device or dtype are not seen. :class:`vihope.estimator.ViHOPE` freezes
+        the private copy it runs (:func:`vihope.models.fusion.inference_copy`).
+        """
+        self._frozen = None
+        self._frozen = self._fused()
+
     def outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """``(position (B, 3), quaternions (B, 1, 4), None)``, as :meth:`PoseHeads.outputs` with one hypothesis."""
-        positions, quats = self.member_outputs(features, mu, sigma)
-        return positions.mean(dim=1), robust_mean_rotation(quats, self.inlier_deg)[:, None], None
+        positions, rotations = self._member_raw(features, mu, sigma)
+        k, b, width = rotations.shape
+        raw = rotations.detach().to("cpu", torch.float64).numpy().transpose(1, 0, 2)          # (B, K, w)
+        # the vote on B x K rows, in NumPy as robust_mean_rotation; 6-D outputs converted there too
+        quats = _quats_from_6d(raw.reshape(-1, 6)).reshape(b, k, 4) if width == 6 else raw
+        voted = torch.from_numpy(_vote(quats, self.inlier_deg)).to(device=rotations.device, dtype=rotations.dtype)
+        return positions.mean(dim=0), voted[:, None], None
 
     def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:

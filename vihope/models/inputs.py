@@ -36,10 +36,16 @@ class PartialCloud:
         self.points, self.valid, self.is_tactile = points, valid, is_tactile
         self.mu, self.sigma = masked_cloud_stats(points, valid)
         self.count = valid.sum(dim=1)
+        self._normalized: torch.Tensor | None = None
 
     def normalized(self) -> torch.Tensor:
-        """``(B, N, 3)`` points in the normalised frame (invalid rows are garbage; use ``valid``)."""
-        return (self.points - self.mu[:, None, :]) / self.sigma[:, None, None]
+        """``(B, N, 3)`` points in the normalised frame (invalid rows are garbage; use ``valid``).
+
+        Computed once (the voxels, the colour grid and the surface feature all read it); a cloud's
+        tensors are not meant to change after construction."""
+        if self._normalized is None:
+            self._normalized = (self.points - self.mu[:, None, :]) / self.sigma[:, None, None]
+        return self._normalized
 
     def voxels(self, resolution: int, extent: float) -> torch.Tensor:
         """``(B, R, R, R)`` float 0/1 occupancy ``V^p``."""

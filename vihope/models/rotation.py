@@ -48,27 +48,43 @@ def rotation_6d_to_matrix(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return torch.stack([b1, b2, b3], dim=-1)
 
 
+def _quat_candidate_table() -> tuple[torch.Tensor, torch.Tensor]:
+    """``(C (9, 16), c0 (16,))`` with ``c0 + m.flatten() @ C`` = the four candidate rows of
+    :func:`matrix_to_quat_torch` for a rotation matrix ``m``: row ``r`` is ``4 q_r q`` (so row 0 is
+    ``(4 w^2, 4 w x, 4 w y, 4 w z)``); every entry is ``1 +- m00 +- m11 +- m22`` on the diagonal or a
+    sum or difference of two off-diagonal entries."""
+    table, const = torch.zeros(9, 4, 4, dtype=torch.float64), torch.eye(4, dtype=torch.float64)
+    signs = ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))          # 4 w^2, 4 x^2, 4 y^2, 4 z^2
+    for r, row in enumerate(signs):
+        for d, s in enumerate(row):
+            table[4 * d, r, r] = s                                      # m_dd is entry 4 d of the flat matrix
+    off = {(0, 1): ((7, 1), (5, -1)), (0, 2): ((2, 1), (6, -1)), (0, 3): ((3, 1), (1, -1)),   # m21 - m12, ...
+           (1, 2): ((3, 1), (1, 1)), (1, 3): ((2, 1), (6, 1)), (2, 3): ((5, 1), (7, 1))}      # m10 + m01, ...
+    for (a, b), terms in off.items():
+        for entry, s in terms:
+            table[entry, a, b] = table[entry, b, a] = s
+    return table.reshape(9, 16), const.reshape(16)
+
+
+#: :func:`_quat_candidate_table` (float64), built once (the conversion runs on every estimate).
+QUAT_CANDIDATE_TABLE = _quat_candidate_table()
+_QUAT_TABLE, _QUAT_CONST = QUAT_CANDIDATE_TABLE
+
+
 def matrix_to_quat_torch(m: torch.Tensor) -> torch.Tensor:
     """Unit wxyz quaternions ``(..., 4)`` of rotation matrices ``(..., 3, 3)``, differentiable.
 
-    All four classic candidate formulas are formed and the best-conditioned one (largest of
-    |w|, |x|, |y|, |z|) is selected per matrix, so gradients stay finite everywhere.
+    The four classic candidate rows ``4 q_r q`` (r = w, x, y, z) are formed, as one affine map of the
+    matrix entries, and the best-conditioned one (largest ``q_r^2``, at least 1/4) is normalised, so
+    gradients stay finite everywhere. The sign is that of the chosen component.
     """
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    four_sq = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
-                           1 - m00 + m11 - m22, 1 - m00 - m11 + m22], dim=-1)      # 4 w^2, 4 x^2, ...
-    two_abs = torch.sqrt(four_sq.clamp_min(1e-12))
-    cands = torch.stack([
-        torch.stack([four_sq[..., 0], m21 - m12, m02 - m20, m10 - m01], dim=-1),
-        torch.stack([m21 - m12, four_sq[..., 1], m10 + m01, m02 + m20], dim=-1),
-        torch.stack([m02 - m20, m10 + m01, four_sq[..., 2], m12 + m21], dim=-1),
-        torch.stack([m10 - m01, m20 + m02, m21 + m12, four_sq[..., 3]], dim=-1),
-    ], dim=-2) / (2.0 * two_abs.clamp_min(0.1))[..., None]                           # (..., 4, 4)
-    best = torch.nn.functional.one_hot(four_sq.argmax(dim=-1), 4).to(m.dtype)       # (..., 4)
-    q = (cands * best[..., None]).sum(dim=-2)
-    return normalize_quat_torch(q)
+    if m.shape[-2:] != (3, 3):
+        raise ValueError(f"matrix_to_quat_torch expects (..., 3, 3) matrices, got {tuple(m.shape)}")
+    batch = m.shape[:-2]
+    cands = torch.addmm(_QUAT_CONST.to(m), m.reshape(-1, 9), _QUAT_TABLE.to(m)).view(-1, 4, 4)
+    best = cands.diagonal(dim1=1, dim2=2).argmax(dim=1)                      # largest 4 q_r^2
+    q = cands.gather(1, best.view(-1, 1, 1).expand(-1, 1, 4))[:, 0]
+    return (q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)).view(*batch, 4)
 
 
 def mean_quat_torch(q: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -84,6 +100,6 @@ def mean_quat_torch(q: torch.Tensor, weights: torch.Tensor | None = None) -> tor
     w = torch.ones(q.shape[:-1], dtype=q.dtype, device=q.device) if weights is None else weights.to(q.dtype)
     if w.shape != q.shape[:-1]:
         raise ValueError(f"weights must be {tuple(q.shape[:-1])}, got {tuple(w.shape)}")
-    scatter = torch.einsum("...k,...ki,...kj->...ij", w, q, q)
-    _, vectors = torch.linalg.eigh(scatter.double())          # eigenvalues ascending
-    return canonical_quat_torch(vectors[..., :, -1].to(q.dtype))
+    scatter = (q * w[..., None]).transpose(-1, -2) @ q                   # sum_k w_k q_k q_k^T
+    vector = torch.linalg.eigh(scatter.double())[1][..., :, -1]        # eigenvalues ascending
+    return torch.where(vector[..., :1] < 0, -vector, vector).to(q.dtype)

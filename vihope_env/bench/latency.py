@@ -58,15 +58,16 @@ def filter_update_ms(estimates: list, symmetry: dict | None, dt: float, repeats:
 
 
 def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 32, baseline: str | None = None,
-                rounds: int = 5) -> dict:
+                rounds: int = 5, stages: bool = False) -> dict:
     """Latency of the checkpoint's estimator (None = shipped ViHOPE), of ICP and of one filter update
     (on the estimator's outputs), same frames, same run. With ``baseline`` (a checkpoint path or
     shipped name), also :func:`vihope.timing.compare_latency` of the two in ``rounds`` alternating
-    rounds of ``n`` calls each, under ``"comparison"``."""
+    rounds of ``n`` calls each, under ``"comparison"``. With ``stages``, also the batch-1 time of
+    each stage (:func:`vihope.timing.stage_times`), under ``"stages"``."""
     import torch
 
     from vihope.estimator import load_estimator, measure_latency, resolve_checkpoint
-    from vihope.timing import compare_latency, time_calls
+    from vihope.timing import compare_latency, stage_times, time_calls
     from vihope_env.estimators import make_icp_tracker
 
     path = resolve_checkpoint(checkpoint)
@@ -80,6 +81,8 @@ def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 3
            "estimator": measure_latency(est, frames, n=n)}
     out["filter_update_median_ms"] = filter_update_ms([est.estimate(f) for f in frames],
                                                       info.get("symmetry"), info["dt"])
+    if stages:
+        out["stages"] = stage_times(est, frames, n=n)
     icp = make_icp_tracker(["mustard_bottle"])
     out["icp_median_ms_batch1"] = float(np.median(time_calls(icp.estimate, frames, min(n, 50))))
     if base_path is not None:
@@ -97,12 +100,15 @@ def add_latency_command(sub) -> None:
     p.add_argument("--baseline", default=None,
                    help="a second checkpoint timed against --checkpoint in alternating rounds, same process and frames")
     p.add_argument("--rounds", type=int, default=5, help="alternating rounds with --baseline")
+    p.add_argument("--stages", action="store_true",
+                   help="also the batch-1 median of each stage: preprocessing, each network module, the rest")
 
     def _run(args: argparse.Namespace) -> int:
         for name in ("n", "batch_size", "rounds"):
             if getattr(args, name) < 1:
                 raise ValueError(f"latency: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-        print(json.dumps(run_latency(args.checkpoint, args.n, args.batch_size, args.baseline, args.rounds), indent=2))
+        print(json.dumps(run_latency(args.checkpoint, args.n, args.batch_size, args.baseline, args.rounds,
+                                      args.stages), indent=2))
         return 0
 
     p.set_defaults(func=_run)
