@@ -169,12 +169,17 @@ def test_latency_vs_revision_script_times_this_code_against_a_revision():
     repo = Path(vihope_env.__file__).resolve().parents[1]
     if not (repo / ".git").exists() or shutil.which("git") is None or not (repo / ".venv/bin/python").exists():
         pytest.skip("needs a git checkout with its .venv (scripts/setup.sh)")
-    run = subprocess.run(["bash", str(repo / "scripts/latency_vs_revision.sh"), "HEAD", "1", "3", "1"],
+    run = subprocess.run(["bash", str(repo / "scripts/latency_vs_revision.sh"), "HEAD", "2", "3", "1"],
                          capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     lines = run.stdout.strip().splitlines()
-    assert [line.split()[0] for line in lines[:2]] == ["here", "rev"]     # the first pair: this code first
-    assert all(float(v) > 0 for line in lines[:2] for v in line.split()[1:])
-    assert lines[-1].startswith("batch-1 median: this checkout") and "over 1 pairs" in lines[-1]
+    assert [line.split(":")[0] for line in lines[:2]] == ["round 0", "round 1"]
+    assert lines[-1].startswith("batch-1 median: this checkout") and "over 2 rounds in one process, 1 threads" in lines[-1]
+    # HEAD's code is this checkout's unless the working tree has changes to vihope/: estimates agree
+    agree = lines[-1].split("estimates agree to ")[1].split()
+    assert float(agree[0]) < 1e-3 and float(agree[3]) < 0.1
     bad = subprocess.run(["bash", str(repo / "scripts/latency_vs_revision.sh")], capture_output=True, text=True)
     assert bad.returncode != 0 and "usage" in bad.stderr
+    bad = subprocess.run(["bash", str(repo / "scripts/latency_vs_revision.sh"), "no-such-revision"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "git archive no-such-revision vihope failed" in bad.stderr

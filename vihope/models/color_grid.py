@@ -82,6 +82,6 @@ def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cell
             raise ValueError(f"the colour grid needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
                              f"found keys {sorted(batch)}")
     image = image_tensor(batch["rgb_crop"]) if image is None else image
-    colors = point_colors(cloud.points, image, batch["K"].to(cloud.points.dtype), batch["crop_box"])
-    visible = cloud.valid & ~cloud.is_tactile
-    return binned_colors(cloud.normalized(), visible, colors.to(cloud.points.dtype), cells, extent=1.0)
+    points, visible, normalized = cloud.visible_depth()
+    colors = point_colors(points, image, batch["K"].to(points.dtype), batch["crop_box"])
+    return binned_colors(normalized, visible, colors.to(points.dtype), cells, extent=1.0)

@@ -30,10 +30,14 @@ class PartialCloud:
         is_tactile: ``(B, N)`` bool, True on tactile rows.
         mu: ``(B, 3)`` centroid ``mu^p`` (m). sigma: ``(B,)`` farthest distance ``sigma^p`` (m).
         count: ``(B,)`` valid points per sample.
+        depth_rows: the leading rows that can hold depth points (tactile rows only after them; default
+            all ``N``), so that the features of the depth points alone skip the tactile rows.
     """
 
-    def __init__(self, points: torch.Tensor, valid: torch.Tensor, is_tactile: torch.Tensor) -> None:
+    def __init__(self, points: torch.Tensor, valid: torch.Tensor, is_tactile: torch.Tensor,
+                 depth_rows: int | None = None) -> None:
         self.points, self.valid, self.is_tactile = points, valid, is_tactile
+        self.depth_rows = points.shape[1] if depth_rows is None else int(depth_rows)
         self.mu, self.sigma = masked_cloud_stats(points, valid)
         self.count = valid.sum(dim=1)
         self._normalized: torch.Tensor | None = None
@@ -46,6 +50,12 @@ class PartialCloud:
         if self._normalized is None:
             self._normalized = (self.points - self.mu[:, None, :]) / self.sigma[:, None, None]
         return self._normalized
+
+    def visible_depth(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The first :attr:`depth_rows` rows, which hold every depth point: ``(points (B, Nd, 3) m,
+        visible (B, Nd) bool (valid and not tactile), normalized (B, Nd, 3))``, views."""
+        n = self.depth_rows
+        return self.points[:, :n], (self.valid & ~self.is_tactile)[:, :n], self.normalized()[:, :n]
 
     def voxels(self, resolution: int, extent: float) -> torch.Tensor:
         """``(B, R, R, R)`` float 0/1 occupancy ``V^p``."""
@@ -69,7 +79,7 @@ def partial_cloud(batch: dict[str, torch.Tensor], use_depth: bool = True, use_ta
     points = torch.cat([d, t], dim=1)
     valid = torch.cat([dv, tv], dim=1)
     is_tactile = torch.cat([torch.zeros_like(dv), torch.ones_like(tv)], dim=1)
-    return PartialCloud(points, valid, is_tactile)
+    return PartialCloud(points, valid, is_tactile, depth_rows=d.shape[1])
 
 
 def image_tensor(rgb_crop: torch.Tensor) -> torch.Tensor:

@@ -167,8 +167,8 @@ def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: 
         if key not in batch:
             raise ValueError(f"the surface feature needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
                              f"found keys {sorted(batch)}")
-    visible = cloud.valid & ~cloud.is_tactile
-    normals, ok = surface_normals(cloud.points, visible, batch["K"], batch["crop_box"])
+    points, visible, x = cloud.visible_depth()      # the depth rows only: tactile rows never count here
+    normals, ok = surface_normals(points, visible, batch["K"], batch["crop_box"])
     wn = ok.to(normals.dtype)
     wn = wn / wn.sum(dim=1, keepdim=True).clamp_min(1.0)
     dirs = _DIRECTIONS.to(normals)
@@ -178,7 +178,6 @@ def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: 
     tensor = _second_moments(normals, wn)
     w = visible.to(normals.dtype)
     w = w / w.sum(dim=1, keepdim=True).clamp_min(1.0)                    # (B, N), sums to 1 (or 0)
-    x = cloud.normalized()
     x = torch.where(visible[..., None], x, torch.zeros_like(x))
     centred = x - (w[..., None] * x).sum(dim=1, keepdim=True)
     second = _second_moments(centred, w)

@@ -118,10 +118,7 @@ class ViHOPENet(nn.Module):
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = True) -> dict[str, torch.Tensor]:
         enc = self.encode_inputs(batch)
         latent = self.complete(enc["latent_partial"], enc["image_feature"])
-        # decoded before the pose heads: their weights (about 19 MB for four members) push the
-        # decoder's out of the CPU caches, and the other order read 3 % slower at batch 1 (session 24)
-        voxel_logits = self.decoder(latent) if decode else None
         out = {**enc, "latent": latent, **self.pose_outputs(latent, enc)}
         if decode:
-            out["voxel_logits"] = voxel_logits
+            out["voxel_logits"] = self.decoder(latent)
         return out
