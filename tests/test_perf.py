@@ -43,15 +43,14 @@ def test_render_breakdown_reports_the_passes(capsys):
 
 
 def test_paired_peer_unavailable_is_reported_not_raised(tmp_path):
+    import importlib.util
     import sys
 
     from vihope_env.bench.perf import PEER_ID, measure_paired
 
     missing = measure_paired(str(tmp_path / "no-such-python"), steps=2, repeats=1)
     assert missing["available"] is False and "no-such-python" in missing["reason"]
-    try:
-        import gymnasium_robotics  # noqa: F401
-    except ImportError:      # this interpreter has no peer: the child's import error names it
+    if importlib.util.find_spec("gymnasium_robotics") is None:   # no peer here: the child's import error names it
         out = measure_paired(sys.executable, steps=2, repeats=1)
         assert out["available"] is False and PEER_ID in out["reason"] and "gymnasium_robotics" in out["reason"]
 

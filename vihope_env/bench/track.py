@@ -103,10 +103,10 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     dt = SimConfig().timestep * SimConfig().n_substeps
     fcfg = _filter_config(filter_config_path, dt)
     model_pts = _model_points(suite.objects)
-    methods, skipped, method_fcfg, fcfg_source = {}, {}, {}, {}
+    estimators, skipped, method_fcfg, fcfg_source = {}, {}, {}, {}
     for spec in suite.methods:
         try:
-            methods[spec.name] = make_method(spec, suite.objects)
+            estimators[spec.name] = make_method(spec, suite.objects)
         except FileNotFoundError as e:
             if not spec.optional:
                 raise
@@ -128,8 +128,8 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
                                "env_step_ms_median": float(np.median(np.concatenate([t.step_ms[1:] for t in trajs]))),
                                "provenance": {"frames": trajectory_digests(trajs), "runtime": runtime_info()}}
     per_method_errors: dict[str, dict[str, list[FrameErrors]]] = {}
-    bar = tqdm(total=len(methods) * len(trajs), desc="estimating", disable=not progress)
-    for name, est in methods.items():
+    bar = tqdm(total=len(estimators) * len(trajs), desc="estimating", disable=not progress)
+    for name, est in estimators.items():
         raw_all, flt_all = [], []
         for t in trajs:
             raw, flt = run_on_trajectory(est, t, method_fcfg[name])
@@ -174,11 +174,11 @@ def run_track(suite_name: str, out_dir: str | Path, filter_config_path: str | No
     results["methods_selected"] = selected
     sweep_trajs = [trajs[i] for i in in_sweep]
     sweep_raw = {name: [errs["raw"][i] for i in in_sweep] for name, errs in per_method_errors.items()}
-    bar = tqdm(total=_sweep_size(suite, methods, sweep_trajs), desc="sweeps", disable=not progress)
-    results["tactile_budget_sweep"] = _budget_sweep(suite, methods, sweep_trajs, model_pts, bar)
-    results["tactile_resolution_sweep"] = _resolution_sweep(suite, methods, sweep_raw, model_pts, bar)
+    bar = tqdm(total=_sweep_size(suite, estimators, sweep_trajs), desc="sweeps", disable=not progress)
+    results["tactile_budget_sweep"] = _budget_sweep(suite, estimators, sweep_trajs, model_pts, bar)
+    results["tactile_resolution_sweep"] = _resolution_sweep(suite, estimators, sweep_raw, model_pts, bar)
     bar.close()
-    results["loop_rate"] = _loop_rate(suite, methods, method_fcfg)
+    results["loop_rate"] = _loop_rate(suite, estimators, method_fcfg)
     results["seconds"] = round(time.perf_counter() - t_start, 1)
     _plots(out, occ_series, tac_series, results, per_method_errors, trajs, suite)
     write_json(out / "results.json", results)
