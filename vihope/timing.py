@@ -1,4 +1,5 @@
-"""Wall-time measurements of estimators: batch-1 latency, batch throughput, and a paired comparison.
+"""Wall-time measurements of estimators: batch-1 latency, batch throughput, a paired comparison, and
+where one ViHOPE estimate spends its time (:func:`stage_times`).
 
 Shared machines are noisy: a neighbour's load can double a median from one minute to the next
 (the shipped checkpoint's batch-1 median read 13.2 ms in session 19 and 26.5 ms three hours later,
