@@ -37,7 +37,8 @@ def extract_revision(rev: str, dest: Path, repo: Path = REPO) -> None:
     if archive.returncode != 0:
         raise SystemExit(f"git archive {rev} vihope failed: {archive.stderr.decode().strip()}")
     with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
-        tar.extractall(dest, filter="data")
+        # the "data" filter where this Python has it (3.10.12+, 3.11.4+); the archive is this repo's own
+        tar.extractall(dest, **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
     (dest / "vihope").rename(dest / REV_PACKAGE)
     for path in (dest / REV_PACKAGE).rglob("*.py"):
         path.write_text(_IMPORT.sub(lambda m: f"{m.group(1)}{m.group(2)}{REV_PACKAGE}", path.read_text()))
