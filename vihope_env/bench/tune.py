@@ -31,8 +31,8 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     """
     from tqdm import tqdm
 
-    from vihope.filter import PoseFilterConfig, score_candidates, score_filter
-    from vihope.filter_tuning import best_candidate
+    from vihope.filter import PoseFilterConfig
+    from vihope.filter_tuning import best_candidate, score_candidates, score_filter
     from vihope_env.bench.rollout import record_trajectories
     from vihope_env.bench.scoring import make_method, run_on_trajectory
     from vihope_env.bench.suite import load_suite
