@@ -124,6 +124,11 @@ def test_latency_command_reports_estimator_icp_and_filter(capsys):
     assert est["throughput_fps_batch_B"] > 0 and est["n"] == 3
     assert out["icp_median_ms_batch1"] > 0
     assert 0 < out["filter_update_median_ms"] < est["median_ms_batch1"] * 10
+    assert out["decode_voxels"] is True
+    # pose only: the decoder never runs, so the stage table has no decoder row
+    assert main(["latency", "-n", "2", "--batch-size", "2", "--stages", "--no-voxels"]) == 0
+    pose_only = json.loads(capsys.readouterr().out)
+    assert pose_only["decode_voxels"] is False and "decoder" not in pose_only["stages"]["stages_ms"]
 
 
 def test_latency_command_times_a_baseline_in_alternating_rounds(capsys, tmp_path):

@@ -27,12 +27,13 @@ from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.models import ModelConfig
 from vihope.models.fusion import inference_copy
 from vihope.models.inputs import MIN_POINTS
+from vihope.models.traced import trace_for_inference
 from vihope.preprocess import PreprocessConfig, preprocess_frame
 from vihope.symmetry import Symmetry
 from vihope.timing import measure_latency
 
-__all__ = ["ViHOPE", "load_estimator", "measure_latency", "resolve_checkpoint", "shipped_checkpoints",
-           "DEFAULT_CHECKPOINT"]
+__all__ = ["ViHOPE", "load_estimator", "example_frame", "measure_latency", "resolve_checkpoint",
+           "shipped_checkpoints", "DEFAULT_CHECKPOINT"]
 
 
 _BATCH_KEYS = ("rgb_crop", "depth_points", "depth_count", "tactile_points", "tactile_count", "crop_box")
@@ -51,11 +52,14 @@ class ViHOPE:
             at batch 1 on a small CPU.
         decode_voxels: decode the completed voxels into ``PoseEstimate.voxels`` (about 2 ms of the
             batch-1 time); the pose does not depend on them.
+        trace: for a ViHOPE network, run E_AE, the image encoder, the generator and D_AE as frozen
+            TorchScript graphs traced here (:func:`vihope.models.traced.trace_for_inference`: the
+            same outputs bit for bit, in less time at batch 1); False runs every module eagerly.
     """
 
     def __init__(self, model: nn.Module, model_config: ModelConfig, preprocess_config: PreprocessConfig,
                  metadata: dict | None = None, device: str | torch.device = "cpu", num_threads: int | None = None,
-                 decode_voxels: bool = True) -> None:
+                 decode_voxels: bool = True, trace: bool = True) -> None:
         if num_threads is not None:
             if not isinstance(num_threads, int) or num_threads < 1:
                 raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
@@ -68,10 +72,16 @@ class ViHOPE:
         self.metadata = dict(metadata or {})
         self.decode_voxels = bool(decode_voxels) and model_config.predicts_shape
         self.name = model_config.name
+        #: per traced module, "traced" or why it runs eagerly (empty: nothing traced)
+        self.traced: dict[str, str] = {}
+        if trace and model_config.kind == "vihope":
+            with torch.inference_mode(False):
+                self.traced = trace_for_inference(self._net, self._batch([example_frame()]))
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
-                        num_threads: int | None = None, decode_voxels: bool = True) -> "ViHOPE":
+                        num_threads: int | None = None, decode_voxels: bool = True, trace: bool = True
+                        ) -> "ViHOPE":
         """Load a checkpoint: ``None`` = the shipped ``assets/checkpoints/vihope_default.pt`` (the
         paper's model); a shipped name such as ``"no_vis_gan"`` or ``"densefusion"``
         (:func:`shipped_checkpoints`); or a path to a file ``vihope-train`` wrote.
@@ -81,7 +91,7 @@ class ViHOPE:
             ValueError: not a checkpoint, another format version, truncated or corrupted.
         """
         model, mc, pc, meta = load_model(resolve_checkpoint(path), device)
-        return cls(model, mc, pc, meta, device, num_threads, decode_voxels)
+        return cls(model, mc, pc, meta, device, num_threads, decode_voxels, trace)
 
     # ------------------------------------------------------------ info
     @property
@@ -168,6 +178,20 @@ class ViHOPE:
 
 
 def load_estimator(path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
-                   num_threads: int | None = None, decode_voxels: bool = True) -> ViHOPE:
+                   num_threads: int | None = None, decode_voxels: bool = True, trace: bool = True) -> ViHOPE:
     """Any checkpoint written by ``vihope-train`` as an estimator (see :meth:`ViHOPE.from_checkpoint`)."""
-    return ViHOPE.from_checkpoint(path, device=device, num_threads=num_threads, decode_voxels=decode_voxels)
+    return ViHOPE.from_checkpoint(path, device=device, num_threads=num_threads, decode_voxels=decode_voxels,
+                                  trace=trace)
+
+
+def example_frame(size: int = 64) -> VisuoTactileFrame:
+    """A synthetic ``size`` x ``size`` frame: a tilted 6 x 6 cm plate 30 cm in front of the camera, seen and
+    touched (:func:`vihope.models.traced.trace_for_inference` traces the network's shapes on it; not a real view)."""
+    f = size * 1.2
+    K = np.array([[f, 0.0, size / 2], [0.0, f, size / 2], [0.0, 0.0, 1.0]])
+    v, u = np.mgrid[0:size, 0:size]
+    inside = (np.abs(u - size / 2) < size / 4) & (np.abs(v - size / 2) < size / 4)
+    depth = np.where(inside, 0.3 + 0.002 * (u - size / 2), 0.0).astype(np.float32)
+    rgb = np.where(inside[..., None], np.array([200, 80, 40], np.uint8), np.uint8(30)).astype(np.uint8)
+    tactile = np.array([[0.01, 0.0, 0.3], [-0.01, 0.01, 0.3]], np.float32)
+    return VisuoTactileFrame(rgb, depth, inside.astype(np.uint8), K, tactile)

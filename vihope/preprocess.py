@@ -25,6 +25,7 @@ import numpy as np
 
 from vihope.frame import VisuoTactileFrame
 from vihope.geometry import backproject_depth
+from vihope.jit import njit
 
 __all__ = ["PreprocessConfig", "preprocess_frame", "crop_box_from_mask", "crop_and_resize",
            "subsample_points", "PREPROCESS_KEYS"]
@@ -109,28 +110,49 @@ def crop_box_from_mask(mask: np.ndarray, margin: float) -> np.ndarray:
 def crop_and_resize(image: np.ndarray, box: np.ndarray, size: int) -> np.ndarray:
     """Bilinear resample of the square ``box`` of ``image (H, W, C) uint8`` to ``(size, size, C) uint8``.
 
-    Pixels of the box outside the image read as 0.
+    Pixels of the box outside the image read as 0. Output pixel ``(r, c)`` samples the image at
+    ``(u0 + (c + 0.5) (u1 - u0) / size - 0.5, v0 + (r + 0.5) (v1 - v0) / size - 0.5)`` (pixel
+    centres); the interpolation runs in float32 and rounds to the nearest integer
+    (:func:`_crop_kernel`, compiled).
     """
     img = np.asarray(image)
-    h, w = img.shape[:2]
+    if img.ndim != 3:
+        raise ValueError(f"crop_and_resize expects an (H, W, C) image, got shape {img.shape}")
     u0, v0, u1, v1 = (int(x) for x in box)
-    step_u = (u1 - u0) / size
-    step_v = (v1 - v0) / size
-    us = u0 + (np.arange(size) + 0.5) * step_u - 0.5
-    vs = v0 + (np.arange(size) + 0.5) * step_v - 0.5
-    pad = np.zeros((h + 2, w + 2) + img.shape[2:], dtype=np.float32)
-    pad[1:-1, 1:-1] = img
-    # Coordinates in the padded image, clipped to its black border.
-    uc = np.clip(us + 1.0, 0.0, w + 1.0)
-    vc = np.clip(vs + 1.0, 0.0, h + 1.0)
-    ui = np.minimum(np.floor(uc).astype(np.int64), w)
-    vi = np.minimum(np.floor(vc).astype(np.int64), h)
-    fu = (uc - ui).astype(np.float32)
-    fv = (vc - vi).astype(np.float32)
-    top = pad[vi][:, ui] * (1 - fu)[None, :, None] + pad[vi][:, ui + 1] * fu[None, :, None]
-    bot = pad[vi + 1][:, ui] * (1 - fu)[None, :, None] + pad[vi + 1][:, ui + 1] * fu[None, :, None]
-    out = top * (1 - fv)[:, None, None] + bot * fv[:, None, None]
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    return _crop_kernel(np.ascontiguousarray(img), u0, v0, u1, v1, int(size))
+
+
+@njit
+def _crop_kernel(img: np.ndarray, u0: int, v0: int, u1: int, v1: int, size: int) -> np.ndarray:
+    """:func:`crop_and_resize`'s loops: sample coordinates in float64, clipped to a one-pixel black
+    border around the image; the 2 x 2 interpolation in float32 (rows, then between them)."""
+    h, w, channels = img.shape
+    out = np.empty((size, size, channels), np.uint8)
+    ui, vi = np.empty(size, np.int64), np.empty(size, np.int64)
+    fu, fv = np.empty(size, np.float32), np.empty(size, np.float32)
+    step_u, step_v = (u1 - u0) / size, (v1 - v0) / size
+    for k in range(size):   # coordinates in the image padded by the border, as indices + fractions
+        uc = min(max(u0 + (k + 0.5) * step_u - 0.5 + 1.0, 0.0), w + 1.0)
+        vc = min(max(v0 + (k + 0.5) * step_v - 0.5 + 1.0, 0.0), h + 1.0)
+        ui[k], vi[k] = min(np.int64(np.floor(uc)), w), min(np.int64(np.floor(vc)), h)
+        fu[k], fv[k] = np.float32(uc - ui[k]), np.float32(vc - vi[k])
+    one, zero, top_value = np.float32(1.0), np.float32(0.0), np.float32(255.0)
+    for r in range(size):
+        y0 = vi[r] - 1                      # image rows of the padded rows vi, vi + 1
+        in0, in1 = 0 <= y0 < h, 0 <= y0 + 1 < h
+        for c in range(size):
+            x0 = ui[c] - 1
+            left, right = 0 <= x0 < w, 0 <= x0 + 1 < w
+            for k in range(channels):
+                a = np.float32(img[y0, x0, k]) if in0 and left else zero
+                b = np.float32(img[y0, x0 + 1, k]) if in0 and right else zero
+                cc = np.float32(img[y0 + 1, x0, k]) if in1 and left else zero
+                d = np.float32(img[y0 + 1, x0 + 1, k]) if in1 and right else zero
+                top = a * (one - fu[c]) + b * fu[c]
+                bottom = cc * (one - fu[c]) + d * fu[c]
+                value = np.rint(top * (one - fv[r]) + bottom * fv[r])
+                out[r, c, k] = np.uint8(min(max(value, zero), top_value))
+    return out
 
 
 def subsample_points(points: np.ndarray, max_points: int,

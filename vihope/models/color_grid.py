@@ -19,11 +19,11 @@ pose heads' input. With no trainable part, a refit stage on a trained network ca
 
 from __future__ import annotations
 
+import numpy as np
 import torch
-from torch.nn import functional as F
 
+from vihope.models.feature_kernels import binned_colors_kernel, point_colors_kernel
 from vihope.models.inputs import PartialCloud, image_tensor
-from vihope.models.point_fusion import project_to_crop
 
 __all__ = ["COLOR_GRID_CHANNELS", "color_grid_dim", "point_colors", "binned_colors", "color_grid_feature"]
 
@@ -40,11 +40,14 @@ def point_colors(points: torch.Tensor, image: torch.Tensor, K: torch.Tensor, cro
     """``(B, N, 3)`` colours of ``image`` (B, 3, S, S) where camera points ``(B, N, 3)`` (m) project.
 
     ``K`` (B, 3, 3) intrinsics, ``crop_box`` (B, 4) ``(u0, v0, u1, v1)`` pixels of the crop in the
-    full image. Bilinear; a point outside the crop takes the nearest border pixel.
+    full image. Bilinear; a point outside the crop takes the nearest border pixel (as
+    ``grid_sample(..., align_corners=False, padding_mode="border")`` at
+    :func:`~vihope.models.point_fusion.project_to_crop`'s coordinates; computed on the CPU,
+    :func:`~vihope.models.feature_kernels.point_colors_kernel`, returned on the points' device).
     """
-    grid = project_to_crop(points, K, crop_box)[:, :, None, :].to(image.dtype)   # (B, N, 1, 2)
-    sampled = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=False)
-    return sampled[..., 0].transpose(1, 2)                                         # (B, N, 3)
+    colors = point_colors_kernel(_cpu(points, torch.float32), _cpu(image, torch.float32), _cpu(K, torch.float32),
+                                 _cpu(crop_box, torch.int64))
+    return torch.from_numpy(colors).to(points.device)
 
 
 def binned_colors(normalized: torch.Tensor, valid: torch.Tensor, colors: torch.Tensor, cells: int,
@@ -55,19 +58,19 @@ def binned_colors(normalized: torch.Tensor, valid: torch.Tensor, colors: torch.T
         normalized: ``(B, N, 3)`` points in the normalised frame. valid: ``(B, N)`` bool.
         colors: ``(B, N, 3)``. cells: ``G`` >= 1. extent: half side of the grid (> 0).
     Points outside the grid go to the nearest border cell. Layout: ``(cell, channel)`` flattened,
-    cell index ``(i * G + j) * G + k`` for x, y, z bins ``i, j, k``.
+    cell index ``(i * G + j) * G + k`` for x, y, z bins ``i, j, k``
+    (:func:`~vihope.models.feature_kernels.binned_colors_kernel`; on the CPU, returned on the points' device).
     """
     if cells < 1 or extent <= 0:
         raise ValueError(f"binned_colors needs cells >= 1 and extent > 0, got cells={cells}, extent={extent}")
-    b, n, _ = normalized.shape
-    ijk = ((normalized / extent + 1.0) * 0.5 * cells).floor().long().clamp(0, cells - 1)
-    flat = (ijk[..., 0] * cells + ijk[..., 1]) * cells + ijk[..., 2]               # (B, N)
-    w = valid.to(colors.dtype)
-    sums = colors.new_zeros(b, cells ** 3, 3).scatter_add_(1, flat[..., None].expand(b, n, 3), colors * w[..., None])
-    counts = colors.new_zeros(b, cells ** 3).scatter_add_(1, flat, w)
-    mean = sums / counts.clamp_min(1.0)[..., None]
-    fraction = counts / counts.sum(dim=1, keepdim=True).clamp_min(1.0)
-    return torch.cat([mean, fraction[..., None]], dim=-1).reshape(b, -1)
+    out = binned_colors_kernel(_cpu(normalized, torch.float32), _cpu(valid, torch.bool), _cpu(colors, torch.float32),
+                               int(cells), float(extent))
+    return torch.from_numpy(out).to(normalized.device)
+
+
+def _cpu(x: torch.Tensor, dtype: torch.dtype) -> np.ndarray:
+    """A contiguous CPU NumPy copy (or view) of ``x`` in ``dtype``, for the kernels."""
+    return np.ascontiguousarray(x.detach().to("cpu", dtype).numpy())
 
 
 def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int,
@@ -83,5 +86,5 @@ def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cell
                              f"found keys {sorted(batch)}")
     image = image_tensor(batch["rgb_crop"]) if image is None else image
     points, visible, normalized = cloud.visible_depth()
-    colors = point_colors(points, image, batch["K"].to(points.dtype), batch["crop_box"])
-    return binned_colors(normalized, visible, colors.to(points.dtype), cells, extent=1.0)
+    colors = point_colors(points, image, batch["K"], batch["crop_box"])
+    return binned_colors(normalized, visible, colors, cells, extent=1.0)

@@ -26,10 +26,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
-from vihope.models.color_grid import binned_colors
 from vihope.models.inputs import PartialCloud
+from vihope.models.feature_kernels import normals_kernel, surface_feature_kernel
 
 __all__ = ["NORMAL_DIRECTIONS", "NORMAL_KAPPA", "NORMAL_RADIUS", "NORMAL_DEPTH_JUMP", "surface_feature_dim",
            "fibonacci_directions", "surface_normals", "surface_feature"]
@@ -63,6 +64,7 @@ def fibonacci_directions(n: int) -> torch.Tensor:
 
 #: The histogram's directions, computed once (the feature runs on every frame).
 _DIRECTIONS = fibonacci_directions(NORMAL_DIRECTIONS)
+_DIRECTIONS_NP = np.ascontiguousarray(_DIRECTIONS.numpy())
 
 
 def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor,
@@ -75,83 +77,31 @@ def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, 
     points' projection through ``K`` recovers without a nearest-neighbour search. A plane
     ``z = a x + b y + c`` is fitted (least squares) to the neighbours within ``depth_jump`` metres of
     the point's depth (so a neighbour across a depth edge is left out); the normal ``(a, b, -1)``,
-    normalised, faces the camera.
+    normalised, faces the camera. Computed on the CPU (:func:`~vihope.models.feature_kernels.normals_kernel`)
+    and returned on the points' device; no gradient flows (the feature has no weights).
 
     Args:
         points: ``(B, N, 3)`` camera frame (m). valid: ``(B, N)`` bool.
         K: ``(B, 3, 3)``. crop_box: ``(B, 4)`` ``(u0, v0, u1, v1)`` pixels, holding every point's pixel.
     Returns:
         ``(normals (B, N, 3) unit, ok (B, N) bool)``: ``ok`` is False where the fit had fewer than 3
-        neighbours not on one line (or the row is invalid); those normals are garbage.
+        neighbours not on one line (or the row is invalid); those normals are zeros.
     """
-    b, n, _ = points.shape
-    dtype, device = points.dtype, points.device
-    z = points[..., 2].clamp_min(1e-6)
-    K = K.to(dtype)
-    u = torch.round(K[:, None, 0, 0] * points[..., 0] / z + K[:, None, 0, 2]).long() - crop_box[:, None, 0].long()
-    v = torch.round(K[:, None, 1, 1] * points[..., 1] / z + K[:, None, 1, 2]).long() - crop_box[:, None, 1].long()
-    side = int((crop_box[:, 2] - crop_box[:, 0]).max().clamp_min(1))
-    inside = valid & (u >= 0) & (u < side) & (v >= 0) & (v < side)
-    # each sample's pixel grid with a border of `radius` empty cells, so that the window of a point
-    # inside the crop never leaves the grid; a cell holds the row of its point in the flattened batch,
-    # an empty one the spare row b * n, a point far behind every other (no neighbour's depth is close)
-    padded = side + 2 * radius
-    cell = (v + radius) * padded + (u + radius)
-    spare = b * n
-    grid = torch.full((b, padded * padded), spare, dtype=torch.long, device=device)
-    rows = torch.arange(spare, device=device).view(b, n)
-    grid.scatter_(1, torch.where(inside, cell, 0), torch.where(inside, rows, spare))   # cell 0: a border corner
-    r = torch.arange(-radius, radius + 1, device=device)
-    offsets = (r[:, None] * padded + r[None, :]).reshape(-1)                  # (W,) window, row by row
-    centre = torch.where(inside, cell, radius * padded + radius)              # outside points: any in-grid cell
-    nrow = torch.gather(grid, 1, (centre[..., None] + offsets).reshape(b, -1))   # (B, N * W)
-    # coordinates first, (3, ...): the products below pick whole coordinates, contiguous blocks
-    far = points.new_tensor([[0.0], [0.0], [1e6]])
-    flat = torch.cat([points.reshape(-1, 3).t(), far], dim=1)                 # (3, B * N + 1)
-    nb = flat.index_select(1, nrow.reshape(-1)).view(3, b, n, -1) - points.permute(2, 0, 1)[..., None]
-    w = (nb[2].abs() < depth_jump).to(dtype)                                   # (B, N, W); nb: local (m)
-    count = w.sum(dim=2)
-    pw = nb * w
-    mean = pw.sum(dim=3) / count.clamp_min(1.0)                                # (3, B, N)
-    # the five entries of the neighbours' scatter matrix the plane needs, as products summed over the
-    # window, x and y with themselves and z at once (a batched 3 x 3 matrix product per point,
-    # einsum's bmm, took 1.7 times as long on 1,280 points)
-    sxx, syy = (pw[:2] * nb[:2]).sum(dim=3) - count * mean[:2] * mean[:2]
-    sxz, syz = (pw[:2] * nb[2:]).sum(dim=3) - count * mean[:2] * mean[2:]
-    sxy = (pw[0] * nb[1]).sum(dim=2) - count * mean[0] * mean[1]
-    det = sxx * syy - sxy * sxy
-    ok = inside & (count >= 3) & (det > 1e-6 * (sxx + syy).clamp_min(1e-30) ** 2)
-    safe = torch.where(ok, det, torch.ones_like(det))
-    a = (syy * sxz - sxy * syz) / safe
-    bb = (sxx * syz - sxy * sxz) / safe
-    normal = torch.stack([a, bb, -torch.ones_like(a)], dim=-1)
-    return normal / normal.norm(dim=-1, keepdim=True), ok
+    normals, ok = normals_kernel(*_kernel_inputs(points, valid, K, crop_box), radius, depth_jump)
+    return torch.from_numpy(normals).to(points.device), torch.from_numpy(ok).to(points.device)
 
 
-#: Row and column indices of a 3 x 3 matrix's upper triangle, computed once (used on every frame).
-_UPPER = torch.triu_indices(3, 3)
-
-
-def _sym_upper(m: torch.Tensor) -> torch.Tensor:
-    """``(B, 3, 3)`` -> ``(B, 6)`` upper triangle."""
-    r, c = _UPPER.to(m.device)
-    return m[:, r, c]
-
-
-def _second_moments(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """``(B, 6)`` mean ``x_i x_j`` (i <= j) of ``x (B, N, 3)`` under weights ``w (B, N)``: one matrix product."""
-    return _sym_upper((w[..., None] * x).transpose(1, 2) @ x)
-
-
-#: ``(i, j, k)``, i <= j <= k, as indices into the flattened ``(3, 3, 3)`` third-moment tensor.
-_THIRD = torch.tensor([9 * i + 3 * j + k for i in range(3) for j in range(i, 3) for k in range(j, 3)])
-
-
-def _third_moments(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """``(B, 10)`` mean ``x_i x_j x_k`` (i <= j <= k) of ``x (B, N, 3)`` under weights ``w (B, N)`` summing to 1."""
-    b, n, _ = x.shape
-    pairs = ((w[..., None] * x)[..., :, None] * x[..., None, :]).reshape(b, n, 9)     # w x_i x_j
-    return (pairs.transpose(1, 2) @ x).reshape(b, 27)[:, _THIRD.to(x.device)]
+def _kernel_inputs(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor) -> tuple:
+    """``(points, valid, K, crop_box, side)`` as the kernels take them: contiguous CPU float32 / bool /
+    int64 arrays, and the widest crop's side in pixels (at least 1)."""
+    if points.ndim != 3 or points.shape[-1] != 3 or tuple(valid.shape) != tuple(points.shape[:2]):
+        raise ValueError(f"surface normals need points (B, N, 3) and valid (B, N), got {tuple(points.shape)} "
+                         f"and {tuple(valid.shape)}")
+    box = crop_box.detach().to("cpu", torch.int64).numpy()
+    side = max(int((box[:, 2] - box[:, 0]).max(initial=1)), 1)
+    return (np.ascontiguousarray(points.detach().to("cpu", torch.float32).numpy()),
+            np.ascontiguousarray(valid.detach().to("cpu", torch.bool).numpy()),
+            np.ascontiguousarray(K.detach().to("cpu", torch.float32).numpy()), np.ascontiguousarray(box), side)
 
 
 def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int = 0) -> torch.Tensor:
@@ -168,21 +118,7 @@ def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: 
             raise ValueError(f"the surface feature needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
                              f"found keys {sorted(batch)}")
     points, visible, x = cloud.visible_depth()      # the depth rows only: tactile rows never count here
-    normals, ok = surface_normals(points, visible, batch["K"], batch["crop_box"])
-    wn = ok.to(normals.dtype)
-    wn = wn / wn.sum(dim=1, keepdim=True).clamp_min(1.0)
-    dirs = _DIRECTIONS.to(normals)
-    soft = torch.softmax(NORMAL_KAPPA * normals @ dirs.T, dim=-1)        # (B, N, D)
-    hist = (wn[..., None] * soft).sum(dim=1)
-    normals = torch.where(ok[..., None], normals, torch.zeros_like(normals))
-    tensor = _second_moments(normals, wn)
-    w = visible.to(normals.dtype)
-    w = w / w.sum(dim=1, keepdim=True).clamp_min(1.0)                    # (B, N), sums to 1 (or 0)
-    x = torch.where(visible[..., None], x, torch.zeros_like(x))
-    centred = x - (w[..., None] * x).sum(dim=1, keepdim=True)
-    second = _second_moments(centred, w)
-    parts = [hist, tensor, second, _third_moments(centred, w)]
-    if cells:   # each cell's mean normal: the colour grid's binning, with normals for colours
-        b = x.shape[0]
-        parts.append(binned_colors(x, ok, normals, cells, extent=1.0).reshape(b, cells ** 3, 4)[..., :3].reshape(b, -1))
-    return torch.cat(parts, dim=1)
+    inputs = _kernel_inputs(points, visible, batch["K"], batch["crop_box"])
+    feature = surface_feature_kernel(*inputs[:2], np.ascontiguousarray(x.detach().to("cpu", torch.float32).numpy()),
+                                     *inputs[2:], NORMAL_RADIUS, NORMAL_DEPTH_JUMP, _DIRECTIONS_NP, NORMAL_KAPPA, cells)
+    return torch.from_numpy(feature).to(points.device)

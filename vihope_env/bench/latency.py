@@ -58,12 +58,13 @@ def filter_update_ms(estimates: list, symmetry: dict | None, dt: float, repeats:
 
 
 def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 32, baseline: str | None = None,
-                rounds: int = 5, stages: bool = False) -> dict:
+                rounds: int = 5, stages: bool = False, decode_voxels: bool = True) -> dict:
     """Latency of the checkpoint's estimator (None = shipped ViHOPE), of ICP and of one filter update
     (on the estimator's outputs), same frames, same run. With ``baseline`` (a checkpoint path or
     shipped name), also :func:`vihope.timing.compare_latency` of the two in ``rounds`` alternating
     rounds of ``n`` calls each, under ``"comparison"``. With ``stages``, also the batch-1 time of
-    each stage (:func:`vihope.timing.stage_times`), under ``"stages"``."""
+    each stage (:func:`vihope.timing.stage_times`), under ``"stages"``. ``decode_voxels=False`` times
+    the estimators without decoding the completed shape (pose only; ``"decode_voxels"`` in the output)."""
     import torch
 
     from vihope.estimator import load_estimator, measure_latency, resolve_checkpoint
@@ -76,8 +77,8 @@ def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 3
         if p is not None and not os.path.isfile(p):
             raise FileNotFoundError(f"checkpoint file {os.fspath(p)} does not exist")
     frames, info = collect_frames(batch_size, with_info=True)
-    est = load_estimator(path)
-    out = {"checkpoint": str(path), "torch_threads": torch.get_num_threads(),
+    est = load_estimator(path, decode_voxels=decode_voxels)
+    out = {"checkpoint": str(path), "torch_threads": torch.get_num_threads(), "decode_voxels": decode_voxels,
            "estimator": measure_latency(est, frames, n=n)}
     out["filter_update_median_ms"] = filter_update_ms([est.estimate(f) for f in frames],
                                                       info.get("symmetry"), info["dt"])
@@ -87,7 +88,8 @@ def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 3
     out["icp_median_ms_batch1"] = float(np.median(time_calls(icp.estimate, frames, min(n, 50))))
     if base_path is not None:
         out["comparison"] = {"candidate_checkpoint": str(path), "baseline_checkpoint": str(base_path),
-                             **compare_latency(est, load_estimator(base_path), frames, rounds=rounds, per_round=n)}
+                             **compare_latency(est, load_estimator(base_path, decode_voxels=decode_voxels), frames,
+                                                rounds=rounds, per_round=n)}
     return out
 
 
@@ -102,13 +104,15 @@ def add_latency_command(sub) -> None:
     p.add_argument("--rounds", type=int, default=5, help="alternating rounds with --baseline")
     p.add_argument("--stages", action="store_true",
                    help="also the batch-1 median of each stage: preprocessing, each network module, the rest")
+    p.add_argument("--no-voxels", action="store_true",
+                   help="pose only: the estimators do not decode the completed voxels (ViHOPE(decode_voxels=False))")
 
     def _run(args: argparse.Namespace) -> int:
         for name in ("n", "batch_size", "rounds"):
             if getattr(args, name) < 1:
                 raise ValueError(f"latency: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
         print(json.dumps(run_latency(args.checkpoint, args.n, args.batch_size, args.baseline, args.rounds,
-                                      args.stages), indent=2))
+                                      args.stages, not args.no_voxels), indent=2))
         return 0
 
     p.set_defaults(func=_run)
