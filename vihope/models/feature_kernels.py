@@ -2,8 +2,8 @@
 (:mod:`vihope.models.surface_features`) and the colour grid (:mod:`vihope.models.color_grid`).
 
 Written with tensors, these features were a few hundred small array operations a frame: the surface
-feature alone about 180 of them, 3.3 ms of a 16 ms batch-1 ViHOPE estimate on this project's 2-core
-CPU (session 25). These loops (numba, compiled once per machine and cached on disk) visit each point
+feature alone about 180 of them, some 3 ms of a 16 ms batch-1 ViHOPE estimate on this project's 2-core
+CPU (a throwaway profile, session 25). These loops (numba, compiled once per machine and cached on disk) visit each point
 once, and for the normals each of its ``(2 r + 1)^2`` image neighbours once, in a fraction of that
 time. Float32 inputs; pixel and cell lookups, plane fits and colour interpolation run in float32 as
 the tensor code did (so a point lands in the same pixel and cell), sums over points in float64.

@@ -29,8 +29,8 @@ import math
 import numpy as np
 import torch
 
-from vihope.models.inputs import PartialCloud
 from vihope.models.feature_kernels import normals_kernel, surface_feature_kernel
+from vihope.models.inputs import PartialCloud
 
 __all__ = ["NORMAL_DIRECTIONS", "NORMAL_KAPPA", "NORMAL_RADIUS", "NORMAL_DEPTH_JUMP", "surface_feature_dim",
            "fibonacci_directions", "surface_normals", "surface_feature"]

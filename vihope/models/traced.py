@@ -5,13 +5,14 @@ of its work (README, "Speed"). :func:`trace_for_inference` traces E_AE, the imag
 generator and D_AE once (``torch.jit.trace``), freezes each graph (``torch.jit.freeze``: weights
 inlined as constants, the Python module calls gone) and puts a :class:`TracedModule` in each one's
 place. The graphs run the same kernels on the same values, so the outputs are identical to the eager
-modules' (tests hold them equal at batch 1 and 32); measured in session 25 in one process, the four
-took 0.67-0.85 times their eager time (the image encoder least).
+modules' (tests hold them equal at batch 1 and 5); in a throwaway timing (session 25) the four took
+0.67-0.85 times their eager time at batch 1, the image encoder least.
 
 The pose heads stay eager: their time is reading the ensemble's weights, which tracing does not change,
 and their batch-1 and batch-B paths differ (:mod:`vihope.models.head_ensemble`). The weight-free
 features (partial cloud, voxels, colour grid, surface orientation) hold data-dependent sizes that a
-trace would fix, so they stay eager too.
+trace would fix; the colour grid and the surface orientation are compiled loops instead
+(:mod:`vihope.models.feature_kernels`).
 """
 
 from __future__ import annotations
