@@ -44,6 +44,18 @@ def test_crop_and_resize_identity_and_outside_pixels_black():
     assert np.all(out[9:, :] == 0)                 # bottom half lies outside the image
 
 
+def test_crop_and_resize_interpolates_by_hand_and_checks_the_image():
+    # a 2 x 2 one-channel image upsampled to 4 x 4: samples at -0.25, 0.25, 0.75, 1.25 along each axis
+    img = np.array([[0, 100], [200, 255]], np.uint8)[..., None]
+    out = crop_and_resize(img, np.array([0, 0, 2, 2]), 4)[..., 0]
+    # (0.25, 0.25): rows 0 * 0.75 + 100 * 0.25 = 25 and 200 * 0.75 + 255 * 0.25 = 213.75 -> 72.19
+    assert out[1, 1] == 72
+    # (u, v) = (-0.25, 0.25): a quarter pixel into the black border; 37.5 rounds to the even 38
+    assert out[1, 0] == 38
+    with pytest.raises(ValueError, match=r"expects an \(H, W, C\) image, got shape \(4, 4\)"):
+        crop_and_resize(np.zeros((4, 4), np.uint8), np.array([0, 0, 4, 4]), 2)
+
+
 def test_preprocess_outputs_shapes_dtypes_and_points():
     mask = np.zeros((96, 128), bool)
     mask[40:50, 60:70] = True                      # 100 pixels
