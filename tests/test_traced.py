@@ -89,3 +89,59 @@ def test_baselines_are_not_traced():
     est = ViHOPE(build_model(ModelConfig(kind="vita")).eval(), ModelConfig(kind="vita"), PC)
     assert est.traced == {}
     assert est.estimate(_frames(1)[0]).valid
+
+
+@pytest.mark.parametrize("switches", [{}, {"no_shape_completion": True}, {"head_members": 2}])
+def test_concurrent_branches_give_the_sequential_estimates_bit_for_bit(switches):
+    config = ModelConfig(color_grid=2, surface_grid=1, **switches)
+    model = _trained_like(config)
+    concurrent, sequential = ViHOPE(model, config, PC), ViHOPE(model, config, PC, concurrent=False)
+    frames = _frames(4)
+    _assert_same([concurrent.estimate(f) for f in frames], [sequential.estimate(f) for f in frames])
+    assert concurrent._executor is not None and sequential._executor is None
+    concurrent.decode_voxels = sequential.decode_voxels = False          # pose only: no D_AE branch
+    _assert_same([concurrent.estimate(frames[0])], [sequential.estimate(frames[0])])
+    eager = ViHOPE(model, config, PC, trace=False)                        # eager modules on the worker too
+    eager_sequential = ViHOPE(model, config, PC, trace=False, concurrent=False)
+    _assert_same([eager.estimate(f) for f in frames[:2]], [eager_sequential.estimate(f) for f in frames[:2]])
+
+
+def test_the_worker_is_made_per_process_and_off_where_it_cannot_help():
+    import os
+
+    config = ModelConfig()
+    est = ViHOPE(build_model(config).eval(), config, PC)
+    first = est._worker()
+    assert first is not None and est._worker() is first
+    est._executor = (os.getpid() + 1, first)        # as a forked child sees its parent's executor
+    assert est._worker() is not first and est._executor[0] == os.getpid()
+    est.concurrent = False
+    assert est._worker() is None
+    vita = ViHOPE(build_model(ModelConfig(kind="vita")).eval(), ModelConfig(kind="vita"), PC)
+    assert vita._worker() is None and vita.estimate(_frames(1)[0]).valid
+
+
+def test_run_on_keeps_the_callers_modes_and_raises_the_calls_error():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from vihope.models.concurrency import run_on
+
+    x = torch.ones(3, requires_grad=True)
+    with ThreadPoolExecutor(1) as pool:
+        with torch.inference_mode():
+            assert torch.is_inference(run_on(pool, torch.mul, torch.ones(3), 2.0).result())
+        y = run_on(pool, torch.mul, x, 2.0).result()
+        assert y.requires_grad                        # grad mode on: the worker records the graph
+        y.sum().backward()
+        assert torch.equal(x.grad, torch.full((3,), 2.0))
+        with torch.no_grad():
+            assert not run_on(pool, torch.mul, x, 2.0).result().requires_grad
+        with pytest.raises(ValueError, match="boom"):
+            run_on(pool, _raise, "boom").result()
+    calls = []
+    deferred = run_on(None, calls.append, 1)
+    assert calls == [] and deferred.result() is None and calls == [1]   # no executor: run at result()
+
+
+def _raise(message: str):
+    raise ValueError(message)

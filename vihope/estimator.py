@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
 import numpy as np
@@ -55,11 +56,16 @@ class ViHOPE:
         trace: for a ViHOPE network, run E_AE, the image encoder, the generator and D_AE as frozen
             TorchScript graphs traced here (:func:`vihope.models.traced.trace_for_inference`: the
             same outputs bit for bit, in less time at batch 1); False runs every module eagerly.
+        concurrent: for one frame on the CPU, run E_AE and D_AE on a worker thread beside the image
+            encoder and the pose heads (:mod:`vihope.models.concurrency`; the same estimates bit for
+            bit, in less batch-1 time on a 2-core CPU: README "Speed"). Batches run on one thread of
+            work, since their modules already keep both cores busy. The attribute can be set later;
+            :func:`vihope.timing.stage_times` turns it off while it times stages.
     """
 
     def __init__(self, model: nn.Module, model_config: ModelConfig, preprocess_config: PreprocessConfig,
                  metadata: dict | None = None, device: str | torch.device = "cpu", num_threads: int | None = None,
-                 decode_voxels: bool = True, trace: bool = True) -> None:
+                 decode_voxels: bool = True, trace: bool = True, concurrent: bool = True) -> None:
         if num_threads is not None:
             if not isinstance(num_threads, int) or num_threads < 1:
                 raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
@@ -74,14 +80,17 @@ class ViHOPE:
         self.name = model_config.name
         #: per traced module, "traced" or why it runs eagerly (empty: nothing traced)
         self.traced: dict[str, str] = {}
+        #: run two branches of the network at once (ViHOPE networks on the CPU; see the class docstring)
+        self.concurrent = bool(concurrent)
+        self._executor: tuple[int, ThreadPoolExecutor] | None = None
         if trace and model_config.kind == "vihope":
             with torch.inference_mode(False):
                 self.traced = trace_for_inference(self._net, self._batch([example_frame()]))
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
-                        num_threads: int | None = None, decode_voxels: bool = True, trace: bool = True
-                        ) -> "ViHOPE":
+                        num_threads: int | None = None, decode_voxels: bool = True, trace: bool = True,
+                        concurrent: bool = True) -> "ViHOPE":
         """Load a checkpoint: ``None`` = the shipped ``assets/checkpoints/vihope_default.pt`` (the
         paper's model); a shipped name such as ``"no_vis_gan"`` or ``"densefusion"``
         (:func:`shipped_checkpoints`); or a path to a file ``vihope-train`` wrote.
@@ -91,7 +100,7 @@ class ViHOPE:
             ValueError: not a checkpoint, another format version, truncated or corrupted.
         """
         model, mc, pc, meta = load_model(resolve_checkpoint(path), device)
-        return cls(model, mc, pc, meta, device, num_threads, decode_voxels, trace)
+        return cls(model, mc, pc, meta, device, num_threads, decode_voxels, trace, concurrent)
 
     # ------------------------------------------------------------ info
     @property
@@ -146,7 +155,11 @@ class ViHOPE:
         t0 = time.perf_counter()
         batch = self._batch(frames)
         with torch.inference_mode():
-            out = self._net(batch, decode=self.decode_voxels)
+            executor = self._worker() if len(frames) == 1 else None
+            if executor is None:
+                out = self._net(batch, decode=self.decode_voxels)
+            else:
+                out = self._net(batch, decode=self.decode_voxels, executor=executor)
         pos = out["position"].double().cpu().numpy() if "position" in out else None
         quat = out["quaternion"].double().cpu().numpy() if "quaternion" in out else None
         vox = (out["voxel_logits"] > 0).cpu().numpy() if "voxel_logits" in out else None
@@ -172,16 +185,26 @@ class ViHOPE:
             results.append(PoseEstimate(pos[i], q, **extras))
         return results
 
+    def _worker(self) -> ThreadPoolExecutor | None:
+        """The one-thread executor of :attr:`concurrent` (made per process: a forked child gets its
+        own), or None when the network runs on one thread."""
+        if not (self.concurrent and self.model_config.kind == "vihope" and self.device.type == "cpu"):
+            return None
+        if self._executor is None or self._executor[0] != os.getpid():
+            self._executor = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="vihope-branch"))
+        return self._executor[1]
+
     def estimate(self, frame: VisuoTactileFrame) -> PoseEstimate:
         """Pose (and completed shape) of one frame; too few points gives ``valid=False`` with a reason."""
         return self.estimate_batch([frame])[0]
 
 
 def load_estimator(path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
-                   num_threads: int | None = None, decode_voxels: bool = True, trace: bool = True) -> ViHOPE:
+                   num_threads: int | None = None, decode_voxels: bool = True, trace: bool = True,
+                   concurrent: bool = True) -> ViHOPE:
     """Any checkpoint written by ``vihope-train`` as an estimator (see :meth:`ViHOPE.from_checkpoint`)."""
     return ViHOPE.from_checkpoint(path, device=device, num_threads=num_threads, decode_voxels=decode_voxels,
-                                  trace=trace)
+                                  trace=trace, concurrent=concurrent)
 
 
 def example_frame(size: int = 64) -> VisuoTactileFrame:

@@ -109,6 +109,9 @@ def stage_times(estimator, frames: Sequence[Any], n: int = 100, warmup: int = 5)
     those: the partial cloud and its voxels, the weight-free colour-grid and surface features, and
     the conversion of the outputs. Medians are per stage, so they need not add up to the total's.
 
+    The estimator runs its network on one thread meanwhile (``concurrent`` off, restored after), so
+    that the stages follow one another and ``rest`` is the time between them.
+
     Returns:
         ``{"stages_ms": {stage: median ms}, "median_ms_batch1": total, "n": n}``; a sub-module that
         never ran (the decoder with ``decode_voxels=False``) is left out.
@@ -141,6 +144,8 @@ def stage_times(estimator, frames: Sequence[Any], n: int = 100, warmup: int = 5)
     for name, module in net.named_children():
         handles += [module.register_forward_pre_hook(pre_hook(name)), module.register_forward_hook(post_hook(name))]
     estimator._batch = timed("preprocess", estimator._batch)          # an instance attribute, removed below
+    concurrent = getattr(estimator, "concurrent", False)
+    estimator.concurrent = False
     per_stage: dict[str, list[float]] = {}
     totals = []
     try:
@@ -156,6 +161,7 @@ def stage_times(estimator, frames: Sequence[Any], n: int = 100, warmup: int = 5)
             per_stage.setdefault("rest", []).append(total - sum(spent.values()))
     finally:
         del estimator._batch
+        estimator.concurrent = concurrent
         for h in handles:
             h.remove()
     return {"stages_ms": {k: float(np.median(v)) for k, v in per_stage.items()},

@@ -11,11 +11,14 @@ and is z-scored, unfloored, as one of the heads' metric columns (:attr:`ViHOPENe
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
+
 import torch
 from torch import nn
 
 from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
 from vihope.models.color_grid import color_grid_dim, color_grid_feature
+from vihope.models.concurrency import run_on
 from vihope.models.config import ModelConfig
 from vihope.models.gan import LatentDiscriminator, LatentGenerator
 from vihope.models.image_encoder import build_image_encoder
@@ -66,19 +69,23 @@ class ViHOPENet(nn.Module):
         """The cGAN's condition: ``f_i``, or None for No-Vis-GAN."""
         return None if self.config.no_vis_gan else image_feature
 
-    def encode_inputs(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Partial latent, image feature and normalisation of a batch."""
+    def encode_inputs(self, batch: dict[str, torch.Tensor], executor: Executor | None = None
+                      ) -> dict[str, torch.Tensor]:
+        """Partial latent, image feature and normalisation of a batch (E_AE on ``executor``'s thread
+        while the rest runs, when one is given: :mod:`vihope.models.concurrency`)."""
         cfg = self.config
         cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
         vp = cloud.voxels(cfg.voxel.resolution, cfg.voxel.extent)
         image = image_tensor(batch["rgb_crop"])
-        enc = {"latent_partial": self.encoder(vp), "image_feature": self.image_encoder(image),
-               "mu": cloud.mu, "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp}
+        latent_partial = run_on(executor, self.encoder, vp)
+        image_feature = self.image_encoder(image)
+        extra = {}
         if cfg.color_grid:
-            enc["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid, image)
+            extra["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid, image)
         if cfg.surface_grid >= 0:
-            enc["surface"] = surface_feature(batch, cloud, cfg.surface_grid)
-        return enc
+            extra["surface"] = surface_feature(batch, cloud, cfg.surface_grid)
+        return {"latent_partial": latent_partial.result(), "image_feature": image_feature, "mu": cloud.mu,
+                "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp, **extra}
 
     def complete(self, latent_partial: torch.Tensor, image_feature: torch.Tensor) -> torch.Tensor:
         """``l̂^c``: the generator's output (or ``l^p`` itself for No-Shape-Completion)."""
@@ -115,10 +122,15 @@ class ViHOPENet(nn.Module):
         """:func:`head_outputs` of the pose heads on :meth:`head_features` (every hypothesis, for the losses)."""
         return head_outputs(self.heads, self.head_features(latent, enc), enc["mu"], enc["sigma"])
 
-    def forward(self, batch: dict[str, torch.Tensor], decode: bool = True) -> dict[str, torch.Tensor]:
-        enc = self.encode_inputs(batch)
+    def forward(self, batch: dict[str, torch.Tensor], decode: bool = True, executor: Executor | None = None
+                ) -> dict[str, torch.Tensor]:
+        """The outputs of the class docstring. ``executor`` (inference): E_AE and D_AE run on its
+        thread beside the image encoder and the pose heads (:mod:`vihope.models.concurrency`; the same
+        outputs bit for bit)."""
+        enc = self.encode_inputs(batch, executor)
         latent = self.complete(enc["latent_partial"], enc["image_feature"])
+        voxels = run_on(executor, self.decoder, latent) if decode else None
         out = {**enc, "latent": latent, **self.pose_outputs(latent, enc)}
-        if decode:
-            out["voxel_logits"] = self.decoder(latent)
+        if voxels is not None:
+            out["voxel_logits"] = voxels.result()
         return out
