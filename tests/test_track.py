@@ -262,6 +262,9 @@ def test_tune_filter_on_a_named_oracle_prefers_face_consensus(tmp_path):
     assert [c["face_window"] for c in info["candidates"]] == [0, 40]
     assert [c["confirm_frames"] for c in info["candidates"]] == [3, 3]
     assert info["candidates"][1]["score"] == info["score_tuned"] < info["candidates"][0]["score"]
+    # a grid holding the default (confirm_frames 4, face_window 0) reports that candidate's score as the default's
+    _, with_default = tune_on_validation(str(path), "oracle", {"face_window": [0, 40]}, progress=False)
+    assert with_default["score_default"] == with_default["candidates"][0]["score"] == info["score_default"]
     with pytest.raises(ValueError, match="no method 'nosuch' to tune on"):
         tune_on_validation(str(path), "nosuch", progress=False)
     only_oracle = TINY[:TINY.index('[[methods]]\nname = "missing"')]

@@ -53,9 +53,12 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     grid = grid or DEFAULT_GRID
     scored = score_candidates(data, grid, base=base)
     best, best_score = best_candidate(scored)
+    # the default's score: the grid's, when the grid holds the default (scoring is deterministic)
+    score_default = next((score for config, score in scored if config == base), None)
     info = {"suite": suite.name, "method": specs[0].name, "split": "val", "trajectories": len(trajs),
             "grid": grid, "score_raw": score_filter(None, data),
-            "score_default": score_filter(base, data), "score_tuned": best_score,
+            "score_default": score_filter(base, data) if score_default is None else score_default,
+            "score_tuned": best_score,
             "candidates": [{**{k: getattr(c, k) for k in grid}, "score": score} for c, score in scored]}
     fields = {k: v for k, v in dataclasses.asdict(best).items() if k != "dt"}
     return fields, info
