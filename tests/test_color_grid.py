@@ -52,6 +52,24 @@ def test_point_colors_reads_the_pixel_each_point_projects_to():
     np.testing.assert_allclose(out[2].numpy(), [0.0, 0.0, 1.0], atol=1e-6)   # outside: the border pixel
 
 
+def test_point_colors_match_grid_sample_at_the_crop_coordinates():
+    # the compiled lookup against the tensor formulation it replaced (ViTa-style still samples this way):
+    # grid_sample, bilinear, border padding, at project_to_crop's coordinates; points inside and outside
+    from torch.nn import functional as F
+
+    from vihope.models.point_fusion import project_to_crop
+
+    g = torch.Generator().manual_seed(4)
+    image = torch.rand(2, 3, 32, 32, generator=g)
+    k = torch.tensor([[100.0, 0.0, 26.0], [0.0, 100.0, 26.0], [0.0, 0.0, 1.0]]).expand(2, 3, 3)
+    box = torch.tensor([[10, 10, 42, 42], [5, 8, 45, 48]])
+    pts = torch.cat([torch.rand(2, 200, 2, generator=g) * 0.16 - 0.08, torch.rand(2, 200, 1, generator=g) * 0.2 + 0.4],
+                    dim=2)
+    reference = F.grid_sample(image, project_to_crop(pts, k, box)[:, :, None, :], mode="bilinear",
+                              padding_mode="border", align_corners=False)[..., 0].transpose(1, 2)
+    torch.testing.assert_close(point_colors(pts, image, k, box), reference, atol=1e-5, rtol=0)
+
+
 def _frame(pose_seed: int = 0):
     rng = np.random.default_rng(pose_seed)
     q = rng.normal(size=4)

@@ -19,10 +19,9 @@ pose heads' input. With no trainable part, a refit stage on a trained network ca
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
-from vihope.models.feature_kernels import binned_colors_kernel, point_colors_kernel
+from vihope.models.feature_kernels import binned_colors_kernel, kernel_array, point_colors_kernel
 from vihope.models.inputs import PartialCloud, image_tensor
 
 __all__ = ["COLOR_GRID_CHANNELS", "color_grid_dim", "point_colors", "binned_colors", "color_grid_feature"]
@@ -45,8 +44,8 @@ def point_colors(points: torch.Tensor, image: torch.Tensor, K: torch.Tensor, cro
     :func:`~vihope.models.point_fusion.project_to_crop`'s coordinates; computed on the CPU,
     :func:`~vihope.models.feature_kernels.point_colors_kernel`, returned on the points' device).
     """
-    colors = point_colors_kernel(_cpu(points, torch.float32), _cpu(image, torch.float32), _cpu(K, torch.float32),
-                                 _cpu(crop_box, torch.int64))
+    colors = point_colors_kernel(kernel_array(points, torch.float32), kernel_array(image, torch.float32),
+                                 kernel_array(K, torch.float32), kernel_array(crop_box, torch.int64))
     return torch.from_numpy(colors).to(points.device)
 
 
@@ -63,14 +62,9 @@ def binned_colors(normalized: torch.Tensor, valid: torch.Tensor, colors: torch.T
     """
     if cells < 1 or extent <= 0:
         raise ValueError(f"binned_colors needs cells >= 1 and extent > 0, got cells={cells}, extent={extent}")
-    out = binned_colors_kernel(_cpu(normalized, torch.float32), _cpu(valid, torch.bool), _cpu(colors, torch.float32),
-                               int(cells), float(extent))
+    out = binned_colors_kernel(kernel_array(normalized, torch.float32), kernel_array(valid, torch.bool),
+                               kernel_array(colors, torch.float32), int(cells), float(extent))
     return torch.from_numpy(out).to(normalized.device)
-
-
-def _cpu(x: torch.Tensor, dtype: torch.dtype) -> np.ndarray:
-    """A contiguous CPU NumPy copy (or view) of ``x`` in ``dtype``, for the kernels."""
-    return np.ascontiguousarray(x.detach().to("cpu", dtype).numpy())
 
 
 def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int,

@@ -12,10 +12,17 @@ the tensor code did (so a point lands in the same pixel and cell), sums over poi
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from vihope.jit import njit
 
-__all__ = ["normals_kernel", "surface_feature_kernel", "cell_index", "point_colors_kernel", "binned_colors_kernel"]
+__all__ = ["kernel_array", "normals_kernel", "surface_feature_kernel", "cell_index", "point_colors_kernel",
+           "binned_colors_kernel"]
+
+
+def kernel_array(x: torch.Tensor, dtype: torch.dtype) -> np.ndarray:
+    """``x`` as the kernels take it: a contiguous CPU NumPy array (a view where it can be) in ``dtype``."""
+    return np.ascontiguousarray(x.detach().to("cpu", dtype).numpy())
 
 
 @njit

@@ -84,7 +84,7 @@ def matrix_to_quat_torch(m: torch.Tensor) -> torch.Tensor:
     cands = torch.addmm(_QUAT_CONST.to(m), m.reshape(-1, 9), _QUAT_TABLE.to(m)).view(-1, 4, 4)
     best = cands.diagonal(dim1=1, dim2=2).argmax(dim=1)                      # largest 4 q_r^2
     q = cands.gather(1, best.view(-1, 1, 1).expand(-1, 1, 4))[:, 0]
-    return (q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)).view(*batch, 4)
+    return normalize_quat_torch(q).view(*batch, 4)
 
 
 def mean_quat_torch(q: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -102,4 +102,4 @@ def mean_quat_torch(q: torch.Tensor, weights: torch.Tensor | None = None) -> tor
         raise ValueError(f"weights must be {tuple(q.shape[:-1])}, got {tuple(w.shape)}")
     scatter = (q * w[..., None]).transpose(-1, -2) @ q                   # sum_k w_k q_k q_k^T
     vector = torch.linalg.eigh(scatter.double())[1][..., :, -1]        # eigenvalues ascending
-    return torch.where(vector[..., :1] < 0, -vector, vector).to(q.dtype)
+    return canonical_quat_torch(vector).to(q.dtype)

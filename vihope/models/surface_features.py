@@ -29,7 +29,7 @@ import math
 import numpy as np
 import torch
 
-from vihope.models.feature_kernels import normals_kernel, surface_feature_kernel
+from vihope.models.feature_kernels import kernel_array, normals_kernel, surface_feature_kernel
 from vihope.models.inputs import PartialCloud
 
 __all__ = ["NORMAL_DIRECTIONS", "NORMAL_KAPPA", "NORMAL_RADIUS", "NORMAL_DEPTH_JUMP", "surface_feature_dim",
@@ -63,8 +63,7 @@ def fibonacci_directions(n: int) -> torch.Tensor:
 
 
 #: The histogram's directions, computed once (the feature runs on every frame).
-_DIRECTIONS = fibonacci_directions(NORMAL_DIRECTIONS)
-_DIRECTIONS_NP = np.ascontiguousarray(_DIRECTIONS.numpy())
+_DIRECTIONS = np.ascontiguousarray(fibonacci_directions(NORMAL_DIRECTIONS).numpy())
 
 
 def surface_normals(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, crop_box: torch.Tensor,
@@ -97,11 +96,10 @@ def _kernel_inputs(points: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, c
     if points.ndim != 3 or points.shape[-1] != 3 or tuple(valid.shape) != tuple(points.shape[:2]):
         raise ValueError(f"surface normals need points (B, N, 3) and valid (B, N), got {tuple(points.shape)} "
                          f"and {tuple(valid.shape)}")
-    box = crop_box.detach().to("cpu", torch.int64).numpy()
+    box = kernel_array(crop_box, torch.int64)
     side = max(int((box[:, 2] - box[:, 0]).max(initial=1)), 1)
-    return (np.ascontiguousarray(points.detach().to("cpu", torch.float32).numpy()),
-            np.ascontiguousarray(valid.detach().to("cpu", torch.bool).numpy()),
-            np.ascontiguousarray(K.detach().to("cpu", torch.float32).numpy()), np.ascontiguousarray(box), side)
+    return (kernel_array(points, torch.float32), kernel_array(valid, torch.bool), kernel_array(K, torch.float32),
+            box, side)
 
 
 def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int = 0) -> torch.Tensor:
@@ -118,7 +116,7 @@ def surface_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: 
             raise ValueError(f"the surface feature needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
                              f"found keys {sorted(batch)}")
     points, visible, x = cloud.visible_depth()      # the depth rows only: tactile rows never count here
-    inputs = _kernel_inputs(points, visible, batch["K"], batch["crop_box"])
-    feature = surface_feature_kernel(*inputs[:2], np.ascontiguousarray(x.detach().to("cpu", torch.float32).numpy()),
-                                     *inputs[2:], NORMAL_RADIUS, NORMAL_DEPTH_JUMP, _DIRECTIONS_NP, NORMAL_KAPPA, cells)
+    points_np, visible_np, K, box, side = _kernel_inputs(points, visible, batch["K"], batch["crop_box"])
+    feature = surface_feature_kernel(points_np, visible_np, kernel_array(x, torch.float32), K, box, side,
+                                     NORMAL_RADIUS, NORMAL_DEPTH_JUMP, _DIRECTIONS, NORMAL_KAPPA, cells)
     return torch.from_numpy(feature).to(points.device)
