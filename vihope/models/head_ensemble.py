@@ -40,8 +40,17 @@ def robust_mean_rotation(quats: torch.Tensor, inlier_deg: float) -> torch.Tensor
     float64 (tiny arrays, where NumPy's per-call cost is a fraction of torch's): not differentiable."""
     if quats.ndim != 3 or quats.shape[-1] != 4:
         raise ValueError(f"robust_mean_rotation expects (B, K, 4) quaternions, got {tuple(quats.shape)}")
-    voted = _vote(quats.detach().to("cpu", torch.float64).numpy(), inlier_deg)
-    return torch.from_numpy(voted).to(device=quats.device, dtype=quats.dtype)
+    return _voted_like(_float64_numpy(quats), inlier_deg, quats)
+
+
+def _float64_numpy(t: torch.Tensor) -> np.ndarray:
+    """``t`` as a float64 NumPy array on the CPU (no gradient), for the vote."""
+    return t.detach().to("cpu", torch.float64).numpy()
+
+
+def _voted_like(quats: np.ndarray, inlier_deg: float, like: torch.Tensor) -> torch.Tensor:
+    """:func:`_vote` of ``(B, K, 4)`` float64 quaternions, back as a tensor on ``like``'s device and dtype."""
+    return torch.from_numpy(_vote(quats, inlier_deg)).to(device=like.device, dtype=like.dtype)
 
 
 def _vote(q: np.ndarray, inlier_deg: float) -> np.ndarray:
@@ -176,11 +185,10 @@ class PoseHeadEnsemble(nn.Module):
         """``(position (B, 3), quaternions (B, 1, 4), None)``, as :meth:`PoseHeads.outputs` with one hypothesis."""
         positions, rotations = self._member_raw(features, mu, sigma)
         k, b, width = rotations.shape
-        raw = rotations.detach().to("cpu", torch.float64).numpy().transpose(1, 0, 2)          # (B, K, w)
+        raw = _float64_numpy(rotations).transpose(1, 0, 2)                                   # (B, K, w)
         # the vote on B x K rows, in NumPy as robust_mean_rotation; 6-D outputs converted there too
         quats = _quats_from_6d(raw.reshape(-1, 6)).reshape(b, k, 4) if width == 6 else raw
-        voted = torch.from_numpy(_vote(quats, self.inlier_deg)).to(device=rotations.device, dtype=rotations.dtype)
-        return positions.mean(dim=0), voted[:, None], None
+        return positions.mean(dim=0), _voted_like(quats, self.inlier_deg, rotations)[:, None], None
 
     def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
