@@ -13,7 +13,8 @@ alone), z-scored on the train split.
 (its label side, ``front`` axis in the object frame), by a small classifier trained on the train
 split and scored on val. That is the cue the heads need to tell a mustard bottle's front from its back.
 
-``oracle``: the checkpoint's own heads on val, per object: Angular-S, its flip rate (> 90 deg),
+``oracle``: the checkpoint's own heads on val, per object: Angular-S (mean, median and the share of
+frames over 30 deg: gross errors against imprecision), its flip rate (> 90 deg),
 and Angular-S with a perfect face decision (the best of the declared symmetry's rotations applied to
 the estimate, for the near-symmetric objects, whose Angular-S does not fold them): how much of the
 error a face classifier could take at most.
@@ -168,10 +169,11 @@ def probe_oracle(args: argparse.Namespace) -> None:
             turned = [angular_error_deg(q_true[sel], quat_multiply(q[sel], np.broadcast_to(r, q[sel].shape)))
                       for r in sym.rotations()]
             best[sel] = np.min(turned, axis=0)
-        print(f"{va.object_names[int(o)]:18s} Angular-S {errors[sel].mean():5.1f} deg, flips {np.mean(errors[sel] > 90):4.0%}, "
+        print(f"{va.object_names[int(o)]:18s} Angular-S {errors[sel].mean():5.1f} deg (median {np.median(errors[sel]):5.1f}, "
+              f"over 30 deg {np.mean(errors[sel] > 30):4.0%}), flips {np.mean(errors[sel] > 90):4.0%}, "
               f"perfect face {best[sel].mean():5.1f} deg")
-    print(f"val ({len(errors)} frames): Angular-S {errors.mean():.2f} deg, flips {np.mean(errors > 90):.1%}; "
-          f"with a perfect face decision {best.mean():.2f} deg")
+    print(f"val ({len(errors)} frames): Angular-S {errors.mean():.2f} deg (median {np.median(errors):.2f}, over 30 deg "
+          f"{np.mean(errors > 30):.1%}), flips {np.mean(errors > 90):.1%}; with a perfect face decision {best.mean():.2f} deg")
 
 
 def main() -> None:

@@ -61,6 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ViHOPE with the auxiliary image rotation head that the image stage (--image-epochs) trains")
     p.add_argument("--rotation-hypotheses", type=int, default=1,
                    help="rotation hypotheses of the pose heads, each with a score (default 1, the paper's)")
+    p.add_argument("--rotation-bins", type=int, default=0,
+                   help="score the rotation over a grid of about this many rotations, trained by cross-entropy "
+                        "(vihope.models.rotation_bins; e.g. 4096; default 0 = regress a 6-D rotation)")
+    p.add_argument("--head-hidden", default=None,
+                   help="hidden widths of both pose MLPs, comma-separated (default 512,256,32, the paper's)")
+    p.add_argument("--bins-weight", type=float, default=None,
+                   help="weight of the rotation grid's cross-entropy (with --rotation-bins; default 1)")
     p.add_argument("--color-grid", type=int, default=0,
                    help="ViHOPE: append the depth points' colours binned on this many cells per axis of the "
                         "normalised frame to the pose heads' input (0-8; default 0 = off, the paper's heads)")
@@ -91,6 +98,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _widths(text: str) -> tuple[int, ...]:
+    """``"512,256"`` -> ``(512, 256)``; a clear error for anything else."""
+    try:
+        widths = tuple(int(w) for w in text.split(",") if w.strip())
+    except ValueError:
+        raise ValueError(f"--head-hidden must be comma-separated positive integers, got {text!r}") from None
+    if not widths or min(widths) < 1:
+        raise ValueError(f"--head-hidden must be comma-separated positive integers, got {text!r}")
+    return widths
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
@@ -103,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
                                    "roll_deg": args.roll_deg, "roll_copies": args.roll_copies,
                                    "lr_schedule": args.lr_schedule, "lr_ae": args.lr_ae, "lr_gan": args.lr_gan,
                                    "lr_pose": args.lr_pose, "lr_e2e": args.lr_e2e, "alpha_e2e": args.alpha_e2e,
-                                   "e2e_completion_lr_scale": args.e2e_completion_lr_scale}.items()
+                                   "e2e_completion_lr_scale": args.e2e_completion_lr_scale,
+                                   "bins_weight": args.bins_weight}.items()
                  if v is not None}
     if args.no_head_standardization:
         overrides["standardize_head_inputs"] = False
@@ -116,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,
                                    image_pose_head=args.image_pose_head, rotation_hypotheses=args.rotation_hypotheses,
                                    color_grid=args.color_grid, surface_grid=args.surface_grid,
+                                   **({} if args.head_hidden is None else {"head_hidden": _widths(args.head_hidden)}),
+                                   **({"rotation_representation": "bins", "rotation_bins": args.rotation_bins}
+                                      if args.rotation_bins else {}),
                                    **{a: True for a in args.ablation})
         objects = None if args.objects is None else [o.strip() for o in args.objects.split(",") if o.strip()]
         trainer = Trainer(model_config, train_config, args.data, args.out, objects=objects,

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 
 from vihope.voxels import VoxelConfig
 
-__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES", "MAX_HEAD_MEMBERS", "MAX_COLOR_GRID", "MAX_SURFACE_GRID"]
+__all__ = ["ModelConfig", "MODEL_KINDS", "ABLATIONS", "MAX_HYPOTHESES", "MAX_HEAD_MEMBERS", "MAX_COLOR_GRID", "MAX_SURFACE_GRID",
+           "MIN_BINS", "MAX_BINS"]
 
 #: Most rotation hypotheses a pose head may have (``ModelConfig.rotation_hypotheses``).
 MAX_HYPOTHESES = 8
@@ -37,6 +38,10 @@ MAX_SURFACE_GRID = 8
 
 MODEL_KINDS = ("vihope", "vita", "densefusion", "voxel_cnn")
 ABLATIONS = ("no_shape_completion", "no_vis_gan", "no_vis_mlp", "no_tactile", "no_point_cloud")
+
+
+#: Smallest and largest rotation grid (``ModelConfig.rotation_bins``).
+MIN_BINS, MAX_BINS = 64, 65536
 
 
 def _positive_int(name: str, v: object, lo: int = 1, hi: int = 4096) -> None:
@@ -63,8 +68,11 @@ class ModelConfig:
             object faces the camera.
         gan_hidden: hidden width of the generator and discriminator MLPs.
         head_hidden: hidden layers of both pose MLPs (paper: 512, 256, 32; outputs 3 and 4).
-        rotation_representation: what ``T^r`` regresses: "6d" (default, continuous; see
-            :mod:`vihope.models.pose_heads` for why) or "quaternion" (the paper's).
+        rotation_representation: what ``T^r`` outputs: "6d" (default, continuous; see
+            :mod:`vihope.models.pose_heads` for why), "quaternion" (the paper's) or "bins" (scores over
+            ``rotation_bins`` rotations of a grid, trained by cross-entropy; not in the paper, see
+            :mod:`vihope.models.rotation_bins`).
+        rotation_bins: the grid's size for "bins" (about this many rotations; unused otherwise).
         rotation_hypotheses: rotations ``T^r`` outputs, each with a score (1 = the paper's one
             rotation; more let near-symmetric objects' two poses be told apart: see
             :mod:`vihope.models.pose_heads`).
@@ -101,6 +109,7 @@ class ModelConfig:
     head_hidden: tuple[int, ...] = (512, 256, 32)
     rotation_representation: str = "6d"
     rotation_hypotheses: int = 1
+    rotation_bins: int = 4096
     head_members: int = 1
     head_inlier_deg: float = 90.0
     color_grid: int = 0
@@ -124,10 +133,14 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.image_pose_head is for ViHOPE (kind 'vihope'), got kind {self.kind!r}")
         if self.kind == "densefusion" and self.no_point_cloud:
             raise ValueError("densefusion uses RGB + depth; no_point_cloud leaves it without points")
-        if self.rotation_representation not in ("6d", "quaternion"):
-            raise ValueError(f"ModelConfig.rotation_representation must be '6d' or 'quaternion', "
+        if self.rotation_representation not in ("6d", "quaternion", "bins"):
+            raise ValueError(f"ModelConfig.rotation_representation must be '6d', 'quaternion' or 'bins', "
                              f"got {self.rotation_representation!r}")
         _positive_int("rotation_hypotheses", self.rotation_hypotheses, 1, MAX_HYPOTHESES)
+        _positive_int("rotation_bins", self.rotation_bins, MIN_BINS, MAX_BINS)
+        if self.rotation_representation == "bins" and self.rotation_hypotheses > 1:
+            raise ValueError(f"ModelConfig.rotation_representation 'bins' scores every rotation of its grid and "
+                             f"needs rotation_hypotheses = 1, got {self.rotation_hypotheses}")
         _positive_int("head_members", self.head_members, 1, MAX_HEAD_MEMBERS)
         if self.head_members > 1 and self.rotation_hypotheses > 1:
             raise ValueError(f"ModelConfig.head_members > 1 needs rotation_hypotheses = 1, got "

@@ -14,6 +14,9 @@ the average (:func:`~vihope.models.rotation.mean_quat_torch`, sign-invariant) of
 the flipped face, and the mean of a rotation and its 180-deg flip is 90 deg from both (release 13's
 three refit heads: validation Angular-S 63.9 deg averaged, 50.2 deg voted with ``inlier_deg`` 90,
 against 51.6-54.8 deg for the members; README). Only one rotation hypothesis per member is supported.
+Members that score a rotation grid ("bins") are not voted: their grid probabilities are averaged
+and the average decoded (:func:`~vihope.models.rotation_bins.probabilities_to_quat`), which keeps
+one mode where the members split between two.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from torch import nn
 from vihope.models.config import ModelConfig
 from vihope.models.pose_heads import PoseHeads, rotation_output_to_quat
 from vihope.models.rotation import QUAT_CANDIDATE_TABLE
+from vihope.models.rotation_bins import probabilities_to_quat
 
 _QUAT_TABLE_NP, _QUAT_CONST_NP = (t.numpy() for t in QUAT_CANDIDATE_TABLE)
 
@@ -91,7 +95,7 @@ class PoseHeadEnsemble(nn.Module):
     """
 
     def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...], rotation_representation: str = "6d",
-                 inlier_deg: float = 90.0) -> None:
+                 inlier_deg: float = 90.0, bins: int = 4096) -> None:
         super().__init__()
         if isinstance(members, bool) or not isinstance(members, int) or members < 2:
             raise ValueError(f"PoseHeadEnsemble needs an integer >= 2 members, got {members!r}")
@@ -100,17 +104,20 @@ class PoseHeadEnsemble(nn.Module):
         if not hidden:
             raise ValueError("PoseHeadEnsemble needs at least one hidden layer (head_hidden), got none")
         self.inlier_deg = float(inlier_deg)
-        self.members = nn.ModuleList(PoseHeads(in_dim, hidden, rotation_representation) for _ in range(members))
+        self.members = nn.ModuleList(PoseHeads(in_dim, hidden, rotation_representation, bins=bins)
+                                     for _ in range(members))
         self.in_dim = in_dim
         self.hypotheses = 1
         self.representation = rotation_representation
+        self.bins = bins
 
     def member_outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                        ) -> tuple[torch.Tensor, torch.Tensor]:
         """Every member's ``(positions (B, K, 3) m, quaternions (B, K, 4))``: what each member's own
         forward pass gives, computed for all members at once (:meth:`_fused`)."""
         positions, rotations = self._member_raw(features, mu, sigma)
-        return positions.transpose(0, 1), rotation_output_to_quat(rotations, self.representation).transpose(0, 1)
+        return positions.transpose(0, 1), rotation_output_to_quat(rotations, self.representation,
+                                                                  self.bins).transpose(0, 1)
 
     def _member_raw(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -184,6 +191,9 @@ class PoseHeadEnsemble(nn.Module):
                 ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """``(position (B, 3), quaternions (B, 1, 4), None)``, as :meth:`PoseHeads.outputs` with one hypothesis."""
         positions, rotations = self._member_raw(features, mu, sigma)
+        if self.representation == "bins":     # the members' grid probabilities averaged, then decoded
+            probs = torch.softmax(rotations.double(), dim=-1).mean(dim=0)
+            return positions.mean(dim=0), probabilities_to_quat(probs, self.bins).to(rotations.dtype)[:, None], None
         k, b, width = rotations.shape
         raw = _float64_numpy(rotations).transpose(1, 0, 2)                                   # (B, K, w)
         # the vote on B x K rows, in NumPy as robust_mean_rotation; 6-D outputs converted there too
@@ -233,6 +243,7 @@ def _stacked_mlp(stacked: list[tuple[torch.Tensor, torch.Tensor] | None], z: tor
 def build_pose_heads(in_dim: int, config: ModelConfig) -> PoseHeads | PoseHeadEnsemble:
     """The pose heads ``config`` asks for: one :class:`PoseHeads`, or an ensemble of ``config.head_members``."""
     if config.head_members == 1:
-        return PoseHeads(in_dim, config.head_hidden, config.rotation_representation, config.rotation_hypotheses)
+        return PoseHeads(in_dim, config.head_hidden, config.rotation_representation, config.rotation_hypotheses,
+                         config.rotation_bins)
     return PoseHeadEnsemble(config.head_members, in_dim, config.head_hidden, config.rotation_representation,
-                            config.head_inlier_deg)
+                            config.head_inlier_deg, config.rotation_bins)

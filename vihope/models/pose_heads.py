@@ -41,10 +41,11 @@ from torch import nn
 
 from vihope.models.config import MAX_HYPOTHESES
 from vihope.models.rotation import matrix_to_quat_torch, normalize_quat_torch, rotation_6d_to_matrix
+from vihope.models.rotation_bins import bins_to_quat, rotation_grid
 
 __all__ = ["mlp", "PoseHeads", "ROTATION_REPRESENTATIONS", "MIN_FEATURE_STD", "head_outputs", "rotation_output_to_quat"]
 
-ROTATION_REPRESENTATIONS = ("6d", "quaternion")
+ROTATION_REPRESENTATIONS = ("6d", "quaternion", "bins")
 
 #: The identity rotation in each representation (the heads' initial output; its length is the output width).
 _IDENTITY = {"6d": (1.0, 0.0, 0.0, 0.0, 1.0, 0.0), "quaternion": (1.0, 0.0, 0.0, 0.0)}
@@ -53,11 +54,14 @@ _IDENTITY = {"6d": (1.0, 0.0, 0.0, 0.0, 1.0, 0.0), "quaternion": (1.0, 0.0, 0.0,
 MIN_FEATURE_STD = 0.1
 
 
-def rotation_output_to_quat(r: torch.Tensor, representation: str) -> torch.Tensor:
-    """``(..., w)`` raw rotation output of ``T^r`` (w = 4 for "quaternion", 6 for "6d") -> ``(..., 4)``
-    unit quaternion (wxyz)."""
+def rotation_output_to_quat(r: torch.Tensor, representation: str, bins: int = 4096) -> torch.Tensor:
+    """``(..., w)`` raw rotation output of ``T^r`` (w = 4 for "quaternion", 6 for "6d", the grid's size
+    for "bins" of a ``bins`` grid: :func:`vihope.models.rotation_bins.bins_to_quat`, not differentiable)
+    -> ``(..., 4)`` unit quaternion (wxyz)."""
     if representation == "quaternion":
         return normalize_quat_torch(r)
+    if representation == "bins":
+        return bins_to_quat(r, bins)
     return matrix_to_quat_torch(rotation_6d_to_matrix(r.reshape(-1, r.shape[-1]))).reshape(*r.shape[:-1], 4)
 
 
@@ -80,12 +84,14 @@ class PoseHeads(nn.Module):
 
     Args:
         in_dim: feature width D. hidden: hidden widths of both MLPs.
-        rotation_representation: "6d" or "quaternion".
+        rotation_representation: "6d", "quaternion" or "bins" (scores over a rotation grid,
+            :mod:`vihope.models.rotation_bins`; the forward pass's dict then has ``rotation_logits``).
         hypotheses: rotation hypotheses ``M`` (1 = one rotation, no scores; see the module docstring).
+        bins: the rotation grid's size for "bins".
     """
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...], rotation_representation: str = "6d",
-                 hypotheses: int = 1) -> None:
+                 hypotheses: int = 1, bins: int = 4096) -> None:
         super().__init__()
         if rotation_representation not in ROTATION_REPRESENTATIONS:
             raise ValueError(f"rotation_representation must be one of {ROTATION_REPRESENTATIONS}, "
@@ -95,9 +101,13 @@ class PoseHeads(nn.Module):
         self.in_dim = in_dim
         self.register_buffer("input_mean", torch.zeros(in_dim))
         self.register_buffer("input_std", torch.ones(in_dim))
+        if rotation_representation == "bins" and hypotheses != 1:
+            raise ValueError(f"rotation 'bins' scores every rotation of its grid: hypotheses must be 1, got {hypotheses}")
         self.representation = rotation_representation
         self.hypotheses = hypotheses
-        self._width = len(_IDENTITY[rotation_representation])
+        self.bins = bins
+        self._width = len(rotation_grid(bins)) if rotation_representation == "bins" \
+            else len(_IDENTITY[rotation_representation])
         self.translation = mlp(in_dim, hidden, 3)
         self.rotation = mlp(in_dim, hidden, hypotheses * self._width + (hypotheses if hypotheses > 1 else 0))
         self._init_outputs()
@@ -105,11 +115,12 @@ class PoseHeads(nn.Module):
     @torch.no_grad()
     def _init_outputs(self) -> None:
         """Start at the identity rotation (later hypotheses: turned 180 deg about x, so they differ from
-        the first), equal scores, and a zero translation residual."""
-        bias = [_IDENTITY[self.representation]] + [_FLIPPED[self.representation]] * (self.hypotheses - 1)
-        init = torch.tensor([v for b in bias for v in b])
+        the first), equal scores (a grid's: all rotations alike), and a zero translation residual."""
         self.rotation[-1].bias.zero_()
-        self.rotation[-1].bias[:init.numel()].copy_(init)
+        if self.representation != "bins":
+            bias = [_IDENTITY[self.representation]] + [_FLIPPED[self.representation]] * (self.hypotheses - 1)
+            init = torch.tensor([v for b in bias for v in b])
+            self.rotation[-1].bias[:init.numel()].copy_(init)
         self.translation[-1].weight.mul_(0.1)
         self.translation[-1].bias.zero_()
 
@@ -159,25 +170,35 @@ class PoseHeads(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                                       error_msgs)
 
-    def outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """``(position (B, 3) m, quaternions (B, M, 4) unit, scores (B, M) logits or None when M = 1)``."""
+    def _raw(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(position (B, 3) m, raw rotation output (B, width))``."""
         if features.ndim != 2 or features.shape[1] != self.in_dim:
             raise ValueError(f"PoseHeads expects (B, {self.in_dim}) features, got {tuple(features.shape)}")
         features = (features - self.input_mean) / self.input_std
-        position = mu + sigma[:, None] * self.translation(features)
-        out = self.rotation(features)
+        return mu + sigma[:, None] * self.translation(features), self.rotation(features)
+
+    def _rotations(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(quaternions (B, M, 4), scores (B, M) or None)`` of the raw rotation output."""
         m, w = self.hypotheses, self._width
         r = out[:, :m * w].reshape(-1, m, w)
-        scores = out[:, m * w:] if m > 1 else None
-        return position, rotation_output_to_quat(r, self.representation), scores
+        return rotation_output_to_quat(r, self.representation, self.bins), (out[:, m * w:] if m > 1 else None)
+
+    def outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``(position (B, 3) m, quaternions (B, M, 4) unit, scores (B, M) logits or None when M = 1)``."""
+        position, out = self._raw(features, mu, sigma)
+        return (position, *self._rotations(out))
 
     def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
         """``(position, quaternion)`` of the best-scored hypothesis, or with ``all_hypotheses`` the
         dict of :func:`head_outputs`."""
-        position, quats, scores = self.outputs(features, mu, sigma)
-        if scores is None:
+        position, raw = self._raw(features, mu, sigma)
+        quats, scores = self._rotations(raw)
+        if self.representation == "bins":
+            out = {"position": position, "quaternion": quats[:, 0], "rotation_logits": raw}
+        elif scores is None:
             out = {"position": position, "quaternion": quats[:, 0]}
         else:
             best = quats[torch.arange(quats.shape[0], device=quats.device), scores.argmax(dim=1)]
@@ -188,5 +209,6 @@ class PoseHeads(nn.Module):
 def head_outputs(heads: PoseHeads, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                  ) -> dict[str, torch.Tensor]:
     """``position (B, 3)``, ``quaternion (B, 4)`` (the best-scored hypothesis) and, with more than one
-    hypothesis, ``quaternions (B, M, 4)`` and ``rotation_scores (B, M)`` (logits) of ``heads``."""
+    hypothesis, ``quaternions (B, M, 4)`` and ``rotation_scores (B, M)`` (logits) of ``heads``; with a
+    rotation grid ("bins"), ``rotation_logits (B, N)``."""
     return heads(features, mu, sigma, all_hypotheses=True)

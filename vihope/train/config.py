@@ -85,6 +85,8 @@ class TrainConfig:
             hypotheses (``ModelConfig.rotation_hypotheses > 1``; see :func:`vihope.train.stages.pose_loss`).
         hypothesis_relax: share of the mean loss over all hypotheses mixed into the winner's, in
             [0, 1) (0 = pure winner-takes-all).
+        bins_weight: weight of the cross-entropy that trains a rotation grid's scores
+            (``ModelConfig.rotation_representation = "bins"``; see :func:`vihope.train.stages.pose_loss`).
         roll_deg: the roll augmentation (:mod:`vihope.train.roll_augment`; not in the paper): each
             training sample's scene turned about the camera's optical axis by an angle uniform in
             ``[-roll_deg, roll_deg]`` degrees, drawn per sample and step in every stage that reads
@@ -126,6 +128,7 @@ class TrainConfig:
     lr_schedule: str = "constant"
     hypothesis_weight: float = 10.0
     hypothesis_relax: float = 0.05
+    bins_weight: float = 1.0
     roll_deg: float = 0.0
     roll_copies: int = 0
     seed: int = 0
@@ -157,6 +160,7 @@ class TrainConfig:
         _float_in("blur_prob", self.blur_prob, 0.0, 1.0)
         _float_in("hypothesis_weight", self.hypothesis_weight, 0.0, 1e6)
         _float_in("hypothesis_relax", self.hypothesis_relax, 0.0, 0.99)
+        _float_in("bins_weight", self.bins_weight, 0.0, 1e6)
         _float_in("roll_deg", self.roll_deg, 0.0, 180.0)
         _int_in("roll_copies", self.roll_copies, 0, 64)
         if self.roll_copies > 0 and self.roll_deg == 0:

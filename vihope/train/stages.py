@@ -27,6 +27,7 @@ from vihope.losses import (jaccard_loss, lsgan_discriminator_loss, lsgan_generat
                            symmetric_rotation_errors)
 from vihope.models import ModelConfig
 from vihope.models.rotation import quat_to_matrix_torch
+from vihope.models.rotation_bins import bins_for_width, soft_bin_targets, symmetry_equivalents
 from vihope.train.config import TrainConfig
 
 __all__ = ["Stage", "HEAD_STAGES", "plan_stages", "configure_stage", "set_stage_lr", "train_step", "pose_loss"]
@@ -135,12 +136,25 @@ def pose_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], libr
     ``hypothesis_relax`` times the mean over all of them (so none is left untrained), plus
     ``hypothesis_weight`` times the cross-entropy of the scores against the winner; the point term
     reported is the winner's.
+
+    With a rotation grid (``out`` has ``rotation_logits (B, N)``, rotation "bins"), the point term
+    takes the true rotation, so it trains the translation alone, and the rotation's loss is
+    ``bins_weight`` times the cross-entropy of the grid's scores against
+    :func:`vihope.models.rotation_bins.soft_bin_targets` (the symmetries Angular-S counts).
     """
     oid = batch["object_id"].long()
     m = library.model_points.shape[1]
     sel = torch.randperm(m, generator=generator)[:min(tc.loss_points, m)]
     pts = library.model_points[oid][:, sel]
     pose = batch["pose"].float()
+    logits = out.get("rotation_logits")
+    if logits is not None:
+        point = point_cloud_distances(pts, pose[:, 3:], pose[:, :3], pose[:, 3:], out["position"],
+                                      library.use_add_s[oid])
+        equivalents = symmetry_equivalents(library.symmetries).to(logits.device)[oid]
+        targets = soft_bin_targets(pose[:, 3:], equivalents, bins_for_width(logits.shape[1]))
+        ce = -(targets * F.log_softmax(logits, dim=1)).sum(dim=1)
+        return (tc.beta * point + tc.bins_weight * ce).mean(), point.mean()
     quats = out.get("quaternions")
     k = 1 if quats is None else quats.shape[1]
     q_est = out["quaternion"][:, None] if quats is None else quats
