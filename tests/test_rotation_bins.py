@@ -13,8 +13,8 @@ from vihope.metrics import angular_error_deg, angular_error_sym_deg
 from vihope.models import ModelConfig
 from vihope.models.head_ensemble import PoseHeadEnsemble
 from vihope.models.pose_heads import PoseHeads
-from vihope.models.rotation_bins import (bins_for_width, bins_to_quat, grid_spacing, probabilities_to_quat,
-                                         rotation_grid, soft_bin_targets, symmetry_equivalents)
+from vihope.models.rotation_bins import (bin_distances, bins_for_width, bins_to_quat, grid_spacing,
+                                         probabilities_to_quat, rotation_grid, soft_bin_targets)
 from vihope.preprocess import PreprocessConfig
 from vihope.symmetry import Symmetry
 from vihope.train import TrainConfig, Trainer
@@ -27,8 +27,7 @@ def _random_quats(n: int, seed: int = 0) -> np.ndarray:
 
 
 def _targets(q: np.ndarray, sym: Symmetry | None, n: int = 1024) -> torch.Tensor:
-    eq = symmetry_equivalents([sym])[np.zeros(len(q), dtype=int)]
-    return soft_bin_targets(torch.from_numpy(q), eq, n)
+    return soft_bin_targets(torch.from_numpy(q), torch.zeros(len(q), dtype=torch.long), (sym,), n)
 
 
 def test_grid_is_unit_canonical_deterministic_and_covers_so3():
@@ -69,19 +68,28 @@ def test_exact_targets_decode_to_the_truth():
 
 def test_targets_follow_the_symmetry_angular_s_counts():
     q = _random_quats(20, seed=2)
-    can = Symmetry(axis=(0.0, 0.0, 1.0))
-    turned = quat_multiply(q, quat_from_axis_angle(np.tile([0.0, 0.0, 1.0], (20, 1)), np.full(20, 1.0)))
-    # turning a can about its axis leaves its target alone (up to the axis' 10 deg sampling)
-    a, b = _targets(q, can), _targets(turned, can)
-    assert float((a - b).abs().sum(dim=1).max()) < 0.5
-    # the decoded estimate may sit anywhere about the axis: its Angular-S is small, its plain error not
-    est = probabilities_to_quat(a, 1024).numpy()
-    assert np.median(angular_error_sym_deg(q, est, can)) < 6.0
-    # a near-symmetric object keeps its faces apart: its target is the plain one
+    can = Symmetry(discrete=((0.0, 1.0, 0.0, 0.0),), axis=(0.0, 0.0, 1.0))
+    box = Symmetry(discrete=((0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
     near = Symmetry(discrete=((0.0, 0.0, 0.0, 1.0),), near_symmetric=True)
+    syms = (None, can, box, near)
+    oid = torch.arange(20) % 4
+    # the grid's angles are Angular-S's (vihope.metrics), object by object, can axis in closed form
+    d = np.degrees(bin_distances(torch.from_numpy(q), oid, syms, 1024).numpy())
+    g = rotation_grid(1024).numpy()
+    for i in range(20):
+        ref = angular_error_sym_deg(np.repeat(q[i:i + 1], len(g), axis=0), g, syms[int(oid[i])])
+        np.testing.assert_allclose(d[i], ref, atol=1e-6)
+    # turning a can about its axis leaves its target alone; the estimate's Angular-S is small
+    turned = quat_multiply(q, quat_from_axis_angle(np.tile([0.0, 0.0, 1.0], (20, 1)), np.full(20, 1.0)))
+    torch.testing.assert_close(_targets(q, can), _targets(turned, can), atol=1e-5, rtol=0)
+    est = probabilities_to_quat(_targets(q, can), 1024).numpy()
+    assert np.median(angular_error_sym_deg(q, est, can)) < 0.5 * math.degrees(grid_spacing(1024))
+    # a near-symmetric object keeps its faces apart: its target is the plain one
     torch.testing.assert_close(_targets(q, near), _targets(q, None))
-    with pytest.raises(ValueError, match="soft_bin_targets expects"):
-        soft_bin_targets(torch.from_numpy(q), symmetry_equivalents([can]), 1024)
+    with pytest.raises(ValueError, match="bin_distances expects"):
+        bin_distances(torch.from_numpy(q), oid[:3], syms, 1024)
+    with pytest.raises(ValueError, match="object id 3 has no symmetry entry"):
+        bin_distances(torch.from_numpy(q), oid, syms[:3], 1024)
 
 
 def test_heads_score_the_grid_and_the_loss_trains_them():
@@ -102,7 +110,7 @@ def test_heads_score_the_grid_and_the_loss_trains_them():
     tc = TrainConfig(beta=1.0, bins_weight=2.0)
     loss, point = pose_loss(out, batch, lib, tc, torch.Generator().manual_seed(0))
     translation = (out["position"] - batch["pose"][:, :3]).norm(dim=1)
-    targets = soft_bin_targets(q.double(), symmetry_equivalents(lib.symmetries)[batch["object_id"]], 256)
+    targets = soft_bin_targets(q.double(), batch["object_id"], lib.symmetries, 256)
     ce = -(targets * torch.log_softmax(out["rotation_logits"], dim=1)).sum(dim=1)
     torch.testing.assert_close(point, translation.mean())
     torch.testing.assert_close(loss, (translation + 2.0 * ce).mean(), rtol=1e-4, atol=1e-4)   # float32 targets
@@ -171,3 +179,40 @@ def test_config_checkpoint_round_trip_and_a_tiny_refit(synthetic_root, tmp_path)
     with torch.no_grad():
         for a, b in zip(model.heads(x, mu, sigma), loaded.heads(x, mu, sigma)):
             assert torch.equal(a, b)
+
+
+def test_cli_trains_grid_heads_and_refuses_bad_options(synthetic_root, tmp_path, capsys):
+    from vihope.cli.train import main as train_main
+
+    base = ["--data", str(synthetic_root), "--preset", "tiny", "--ae-epochs", "0", "--gan-epochs", "0",
+            "--pose-epochs", "1", "--e2e-epochs", "0", "--samples-per-epoch", "16", "--no-progress"]
+    rc = train_main(base + ["--out", str(tmp_path / "r"), "--rotation-bins", "256", "--head-hidden", "64,32",
+                            "--bins-weight", "3"])
+    assert rc == 0
+    model, config, _, _ = load_model(tmp_path / "r" / "model.pt")
+    assert (config.rotation_representation, config.rotation_bins, config.head_hidden) == ("bins", 256, (64, 32))
+    assert model.heads.rotation[-1].out_features == len(rotation_grid(256))
+    for option, value, message in (("--head-hidden", "64,x", "--head-hidden must be comma-separated positive"),
+                                   ("--rotation-bins", "8", "rotation_bins must be an integer in")):
+        capsys.readouterr()
+        assert train_main(base + ["--out", str(tmp_path / option), option, value]) == 2
+        assert message in capsys.readouterr().err
+
+
+def test_estimator_runs_grid_heads_alone_and_in_an_ensemble():
+    from vihope.data.synthetic import render_frame, synthetic_objects
+    from vihope.estimator import ViHOPE
+    from vihope.models import build_model
+
+    K = np.array([[115.2, 0.0, 31.5], [0.0, 115.2, 31.5], [0.0, 0.0, 1.0]])
+    frames = [render_frame(synthetic_objects()[2], np.concatenate([[0.0, 0.01, 0.4], q]), K, 64,
+                           np.random.default_rng(0), 0.2)[0] for q in _random_quats(3, seed=6)]
+    pc = PreprocessConfig(crop_size=32, max_depth_points=256, max_tactile_points=64)
+    for config in (ModelConfig(rotation_representation="bins", rotation_bins=256),
+                   ModelConfig(rotation_representation="bins", rotation_bins=256, head_members=2)):
+        est = ViHOPE(build_model(config, seed=0).eval(), config, pc)
+        one, batch = [est.estimate(f) for f in frames], est.estimate_batch(frames)
+        for a, b in zip(one, batch):
+            assert a.valid and abs(np.linalg.norm(a.quaternion) - 1) < 1e-6 and a.quaternion[0] >= 0
+            np.testing.assert_allclose(a.quaternion, b.quaternion, atol=1e-5)
+            np.testing.assert_allclose(a.position, b.position, atol=1e-6)

@@ -24,15 +24,13 @@ import torch
 
 from vihope.geometry import quat_multiply
 from vihope.models.config import MAX_BINS, MIN_BINS
-from vihope.symmetry import Symmetry
+from vihope.symmetry import Symmetry, discrete_set, unit_axis
 
-__all__ = ["rotation_grid", "grid_spacing", "bins_for_width", "symmetry_equivalents", "soft_bin_targets",
+__all__ = ["rotation_grid", "grid_spacing", "bins_for_width", "bin_distances", "soft_bin_targets",
            "bins_to_quat", "probabilities_to_quat"]
 
 #: The real root of ``psi^4 = psi + 4`` (Alexa 2022).
 _PSI = 1.533751168755204288118041
-#: Angles (per full turn) at which a continuous symmetry axis is sampled for the targets (every 10 deg).
-CONTINUOUS_SAMPLES = 36
 
 
 @lru_cache(maxsize=8)
@@ -64,49 +62,79 @@ def grid_spacing(n: int) -> float:
     return float(2.0 * torch.arccos(cos.max(dim=1).values.clamp(max=1.0)).median())
 
 
+@lru_cache(maxsize=8)
 def bins_for_width(width: int) -> int:
-    """The grid size ``n`` whose :func:`rotation_grid` has ``width`` rotations (the smallest such ``n``)."""
+    """The grid size ``n`` whose :func:`rotation_grid` has ``width`` rotations (the smallest such ``n``; cached)."""
     for n in range(max(MIN_BINS, width - 64), min(MAX_BINS, width + 64) + 1):
         if len(_grid(n)) == width:
             return n
     raise ValueError(f"no rotation grid has {width} rotations (grid sizes {MIN_BINS}-{MAX_BINS})")
 
 
-def symmetry_equivalents(symmetries: Sequence[Symmetry | None]) -> torch.Tensor:
-    """``(O, K, 4)`` float64: each object's rotations ``S`` with ``R S`` equivalent to ``R``, as Angular-S
-    counts them (the identity first; none for a near-symmetric object, whose appearance tells the poses
-    apart; a continuous axis sampled every 10 deg), padded with the identity to a common ``K``. Cached
-    per tuple of symmetries; do not modify the result."""
-    return _equivalents(tuple(symmetries))
+def _matrices(q: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)`` rotation matrices of ``(N, 4)`` unit wxyz quaternions."""
+    w, x, y, z = q.T
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1).reshape(-1, 3, 3)
 
 
-@lru_cache(maxsize=8)
-def _equivalents(symmetries: tuple[Symmetry | None, ...]) -> torch.Tensor:
-    sets = []
-    for sym in symmetries:
-        used = sym is not None and sym.is_symmetric and not sym.near_symmetric
-        sets.append(sym.rotations(CONTINUOUS_SAMPLES) if used else np.array([[1.0, 0.0, 0.0, 0.0]]))
-    k = max(len(s) for s in sets)
-    return torch.from_numpy(np.stack([np.concatenate([s, np.repeat(s[:1], k - len(s), axis=0)]) for s in sets]))
+@lru_cache(maxsize=64)
+def _symmetry_terms(symmetry: Symmetry | None, n: int) -> tuple[str, torch.Tensor, torch.Tensor | None]:
+    """How the angle to a truth is measured for one object, as Angular-S measures it (cached):
+    ``("plain" | "discrete", S (K, 4) with the identity first, None)`` or, with a continuous axis ``a``,
+    ``("axis", S^-1 a (K, 3) for each discrete S, G a (N, 3) for each grid rotation G)``."""
+    if symmetry is None or not symmetry.is_symmetric or symmetry.near_symmetric:
+        return "plain", torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=torch.float64), None
+    base = discrete_set(symmetry)
+    axis = unit_axis(symmetry)
+    if axis is None:
+        return "discrete", torch.from_numpy(base), None
+    inverse_images = np.einsum("kji,j->ki", _matrices(base), axis)              # S^T a = S^-1 a
+    grid_axes = _matrices(rotation_grid(n).numpy()) @ axis                       # (N, 3)
+    return "axis", torch.from_numpy(inverse_images), torch.from_numpy(grid_axes)
 
 
-def soft_bin_targets(q_true: torch.Tensor, equivalents: torch.Tensor, n: int) -> torch.Tensor:
-    """``(B, N)`` target distribution over :func:`rotation_grid` ``(n)`` for ``(B, 4)`` true rotations.
+def bin_distances(q_true: torch.Tensor, object_id: torch.Tensor, symmetries: Sequence[Symmetry | None], n: int
+                  ) -> torch.Tensor:
+    """``(B, N)`` angles (rad) from each grid rotation to the nearest symmetry-equivalent of each truth.
 
-    Each grid rotation is weighted by ``exp(-d^2 / 2 s^2)``, ``d`` its angle to the nearest of the
-    truth's equivalents ``R S`` (``equivalents (B, K, 4)``, e.g. :func:`symmetry_equivalents` indexed
-    by object id) and ``s`` the grid's spacing, normalised to sum to 1."""
-    if q_true.ndim != 2 or q_true.shape[1] != 4 or equivalents.ndim != 3 or equivalents.shape[0] != q_true.shape[0]:
-        raise ValueError(f"soft_bin_targets expects (B, 4) quaternions and (B, K, 4) equivalents, got "
-                         f"{tuple(q_true.shape)} and {tuple(equivalents.shape)}")
-    b, k = equivalents.shape[:2]
-    grid = rotation_grid(n).to(q_true.device)
-    e = quat_multiply(np.repeat(q_true.detach().cpu().double().numpy(), k, axis=0),
-                      equivalents.detach().cpu().double().reshape(-1, 4).numpy())
-    e = torch.from_numpy(e).to(q_true.device).reshape(b, k, 4).float()
-    cos = (e @ grid.float().T).abs().amax(dim=1).clamp(max=1.0)                 # (B, N)
-    d = 2.0 * torch.arccos(cos)
-    return torch.softmax(-0.5 * (d / grid_spacing(n)) ** 2, dim=1)
+    ``q_true (B, 4)`` wxyz, ``object_id (B,)`` indexing ``symmetries``. The equivalents are Angular-S's
+    (:func:`vihope.symmetry.fold_to_reference`): the declared discrete ``S`` (identity included) and,
+    with a continuous axis ``a``, any turn about it, whose nearest is closed-form: the angle between the
+    axes ``R S^-1 a`` and ``G a``. A near-symmetric object keeps the plain angle."""
+    if q_true.ndim != 2 or q_true.shape[1] != 4 or object_id.shape != q_true.shape[:1]:
+        raise ValueError(f"bin_distances expects (B, 4) quaternions and (B,) object ids, got "
+                         f"{tuple(q_true.shape)} and {tuple(object_id.shape)}")
+    grid = rotation_grid(n)
+    q = q_true.detach().cpu().double()
+    oid = object_id.detach().cpu().long()
+    out = torch.empty(q.shape[0], grid.shape[0], dtype=torch.float64)
+    for o in torch.unique(oid).tolist():
+        if not 0 <= o < len(symmetries):
+            raise ValueError(f"object id {o} has no symmetry entry ({len(symmetries)} objects)")
+        rows = oid == o
+        kind, terms, grid_axes = _symmetry_terms(symmetries[o], n)
+        qo = q[rows]
+        if kind == "axis":
+            true_axes = torch.from_numpy(_matrices(qo.numpy())) @ terms.T             # (b, 3, K): R S^-1 a
+            cos = torch.einsum("bik,ni->bkn", true_axes, grid_axes).amax(dim=1)
+            out[rows] = torch.arccos(cos.clamp(-1.0, 1.0))
+        else:
+            k = terms.shape[0]
+            e = torch.from_numpy(quat_multiply(np.repeat(qo.numpy(), k, axis=0), np.tile(terms.numpy(), (len(qo), 1))))
+            cos = (e.reshape(len(qo), k, 4) @ grid.T).abs().amax(dim=1)
+            out[rows] = 2.0 * torch.arccos(cos.clamp(max=1.0))
+    return out.to(q_true.device)
+
+
+def soft_bin_targets(q_true: torch.Tensor, object_id: torch.Tensor, symmetries: Sequence[Symmetry | None], n: int
+                     ) -> torch.Tensor:
+    """``(B, N)`` float32 target distribution over :func:`rotation_grid` ``(n)``: each grid rotation
+    weighted by ``exp(-d^2 / 2 s^2)``, ``d`` its :func:`bin_distances` angle and ``s`` the grid's
+    spacing, normalised to sum to 1."""
+    d = bin_distances(q_true, object_id, symmetries, n)
+    return torch.softmax(-0.5 * (d / grid_spacing(n)) ** 2, dim=1).float()
 
 
 def probabilities_to_quat(p: torch.Tensor, n: int, window: float = 4.0, steps: int = 5) -> torch.Tensor:

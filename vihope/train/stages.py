@@ -27,7 +27,7 @@ from vihope.losses import (jaccard_loss, lsgan_discriminator_loss, lsgan_generat
                            symmetric_rotation_errors)
 from vihope.models import ModelConfig
 from vihope.models.rotation import quat_to_matrix_torch
-from vihope.models.rotation_bins import bins_for_width, soft_bin_targets, symmetry_equivalents
+from vihope.models.rotation_bins import bins_for_width, soft_bin_targets
 from vihope.train.config import TrainConfig
 
 __all__ = ["Stage", "HEAD_STAGES", "plan_stages", "configure_stage", "set_stage_lr", "train_step", "pose_loss"]
@@ -151,8 +151,7 @@ def pose_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], libr
     if logits is not None:
         point = point_cloud_distances(pts, pose[:, 3:], pose[:, :3], pose[:, 3:], out["position"],
                                       library.use_add_s[oid])
-        equivalents = symmetry_equivalents(library.symmetries).to(logits.device)[oid]
-        targets = soft_bin_targets(pose[:, 3:], equivalents, bins_for_width(logits.shape[1]))
+        targets = soft_bin_targets(pose[:, 3:], oid, library.symmetries, bins_for_width(logits.shape[1]))
         ce = -(targets * F.log_softmax(logits, dim=1)).sum(dim=1)
         return (tc.beta * point + tc.bins_weight * ce).mean(), point.mean()
     quats = out.get("quaternions")
