@@ -105,6 +105,12 @@ vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r17_e2e_x2/
 REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r18_x2_surface "0 1 2 3" --color-grid 4 --surface-grid 4 \
              --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
 vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r18_x2_surface_s{0,1,2,3}/model.pt
+# release 19 (session 26): the same four refits with heads that score a grid of 4,096 rotations (--rotation-bins
+# 4096, vihope/models/rotation_bins.py) and MLPs of [512, 256], on the same network and data
+REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r19_x2_bins "0 1 2 3" --color-grid 4 --surface-grid 4 \
+             --rotation-bins 4096 --head-hidden 512,256 \
+             --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
+vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r19_x2_bins_s{0,1,2,3}/model.pt
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
