@@ -4,7 +4,9 @@
 60 epochs of 6,144 samples, cosine learning rate), scored per object on the val split. Variants:
 ``--latent true`` replaces the completed latent l̂^c by the encoding of the TRUE complete shape
 (perfect completion: an upper bound of what better completion can give the heads);
-``--hypotheses M`` trains M rotation hypotheses; ``--roll-copies K`` adds K rolled copies of the
+``--hypotheses M`` trains M rotation hypotheses; ``--rotation-bins N`` heads that score a grid of
+about N rotations (:mod:`vihope.models.rotation_bins`), with ``--hidden`` MLP widths (default: the
+checkpoint's); ``--roll-copies K`` adds K rolled copies of the
 train split (:mod:`vihope.train.roll_augment`); ``--surface G`` appends the depth cloud's surface
 orientation (:mod:`vihope.models.surface_features`, per-cell normals on G^3 cells; 0 = global terms
 alone), z-scored on the train split.
@@ -20,6 +22,7 @@ the estimate, for the near-symmetric objects, whose Angular-S does not fold them
 error a face classifier could take at most.
 
     python scripts/probe_rotation.py heads --data data/vihope_default [--latent true] [--hypotheses 2]
+    python scripts/probe_rotation.py heads --data data/vihope_default --rotation-bins 4096 --hidden 512,256
     python scripts/probe_rotation.py face --data data/vihope_default [--checkpoint PATH]
     python scripts/probe_rotation.py oracle --data data/vihope_default [--checkpoint PATH]
 """
@@ -71,12 +74,13 @@ def _with_surface(cache: HeadFeatureCache, ds: VisuoTactileDataset, cells: int) 
 
 
 def _per_object(heads: PoseHeads, cache: HeadFeatureCache, ds: VisuoTactileDataset) -> dict[str, float]:
+    """Angular-S (deg) per object, with ``mean``, ``median`` and ``over30`` (share of frames) over all."""
     with torch.no_grad():
         _, q = heads(cache.features, cache.mu, cache.sigma)
     oid = cache.object_id.numpy()
     errors = angular_sym_errors(cache.pose[:, 3:].double().numpy(), q.double().numpy(), oid, ds.library.symmetries)
     out = {ds.object_names[o]: float(errors[oid == o].mean()) for o in np.unique(oid)}
-    out["mean"] = float(errors.mean())
+    out.update(mean=float(errors.mean()), median=float(np.median(errors)), over30=float(np.mean(errors > 30)))
     return out
 
 
@@ -98,7 +102,10 @@ def probe_heads(args: argparse.Namespace) -> None:
         for c in (ctr, cva):   # z-score the surface columns here: the refit's 0.1 floor would shrink them
             c.features[:, cut:] = (c.features[:, cut:] - mean[cut:]) / std[cut:]
     torch.manual_seed(args.seed)
-    model.heads = PoseHeads(ctr.features.shape[1], mc.head_hidden, mc.rotation_representation, args.hypotheses)
+    hidden = mc.head_hidden if args.hidden is None else tuple(int(w) for w in args.hidden.split(","))
+    representation = "bins" if args.rotation_bins else "6d"
+    model.heads = PoseHeads(ctr.features.shape[1], hidden, representation, args.hypotheses,
+                            bins=args.rotation_bins or mc.rotation_bins)
     standardize_frozen_inputs(model.heads, ctr.features[::max(1, len(ctr) // 4096)], model.head_geometry_columns)
     tc = preset("default")
     opt = torch.optim.Adam(model.heads.parameters(), lr=tc.lr_pose)
@@ -114,8 +121,8 @@ def probe_heads(args: argparse.Namespace) -> None:
     train_sub = HeadFeatureCache(*(getattr(ctr, f.name)[sel] for f in dataclasses.fields(HeadFeatureCache)))
     for name, cache, ds in (("train (2,048 evenly spaced)", train_sub, tr), ("val", cva, va)):
         scores = _per_object(model.heads, cache, ds)
-        print(f"{name}: Angular-S mean {scores.pop('mean'):.1f} deg; per object "
-              + ", ".join(f"{k} {v:.1f}" for k, v in scores.items()))
+        print(f"{name}: Angular-S mean {scores.pop('mean'):.1f} deg (median {scores.pop('median'):.1f}, over 30 deg "
+              f"{scores.pop('over30'):.1%}); per object " + ", ".join(f"{k} {v:.1f}" for k, v in scores.items()))
 
 
 def probe_face(args: argparse.Namespace) -> None:
@@ -183,6 +190,11 @@ def main() -> None:
     p.add_argument("--checkpoint", default="assets/checkpoints/vihope_default.pt")
     p.add_argument("--latent", choices=("predicted", "true"), default="predicted")
     p.add_argument("--hypotheses", type=int, default=1)
+    p.add_argument("--rotation-bins", type=int, default=0,
+                   help="heads: score a grid of about this many rotations (vihope.models.rotation_bins; "
+                        "default 0 = regress a 6-D rotation)")
+    p.add_argument("--hidden", default=None,
+                   help="heads: hidden widths of the fresh MLPs, comma-separated (default: the checkpoint's)")
     p.add_argument("--roll-copies", type=int, default=0)
     p.add_argument("--surface", type=int, default=-1,
                    help="append the depth cloud's surface orientation (vihope.models.surface_features) with this "

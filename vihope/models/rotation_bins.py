@@ -22,7 +22,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from vihope.geometry import quat_multiply
+from vihope.geometry import quat_multiply, quat_to_matrix
 from vihope.models.config import MAX_BINS, MIN_BINS
 from vihope.symmetry import Symmetry, discrete_set, unit_axis
 
@@ -71,14 +71,6 @@ def bins_for_width(width: int) -> int:
     raise ValueError(f"no rotation grid has {width} rotations (grid sizes {MIN_BINS}-{MAX_BINS})")
 
 
-def _matrices(q: np.ndarray) -> np.ndarray:
-    """``(N, 3, 3)`` rotation matrices of ``(N, 4)`` unit wxyz quaternions."""
-    w, x, y, z = q.T
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1).reshape(-1, 3, 3)
-
-
 @lru_cache(maxsize=64)
 def _symmetry_terms(symmetry: Symmetry | None, n: int) -> tuple[str, torch.Tensor, torch.Tensor | None]:
     """How the angle to a truth is measured for one object, as Angular-S measures it (cached):
@@ -90,8 +82,8 @@ def _symmetry_terms(symmetry: Symmetry | None, n: int) -> tuple[str, torch.Tenso
     axis = unit_axis(symmetry)
     if axis is None:
         return "discrete", torch.from_numpy(base), None
-    inverse_images = np.einsum("kji,j->ki", _matrices(base), axis)              # S^T a = S^-1 a
-    grid_axes = _matrices(rotation_grid(n).numpy()) @ axis                       # (N, 3)
+    inverse_images = np.einsum("kji,j->ki", quat_to_matrix(base), axis)         # S^T a = S^-1 a
+    grid_axes = quat_to_matrix(rotation_grid(n).numpy()) @ axis                  # (N, 3)
     return "axis", torch.from_numpy(inverse_images), torch.from_numpy(grid_axes)
 
 
@@ -117,7 +109,7 @@ def bin_distances(q_true: torch.Tensor, object_id: torch.Tensor, symmetries: Seq
         kind, terms, grid_axes = _symmetry_terms(symmetries[o], n)
         qo = q[rows]
         if kind == "axis":
-            true_axes = torch.from_numpy(_matrices(qo.numpy())) @ terms.T             # (b, 3, K): R S^-1 a
+            true_axes = torch.from_numpy(quat_to_matrix(qo.numpy())) @ terms.T        # (b, 3, K): R S^-1 a
             cos = torch.einsum("bik,ni->bkn", true_axes, grid_axes).amax(dim=1)
             out[rows] = torch.arccos(cos.clamp(-1.0, 1.0))
         else:
