@@ -111,6 +111,17 @@ REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r19_x2_bins
              --rotation-bins 4096 --head-hidden 512,256 \
              --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
 vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r19_x2_bins_s{0,1,2,3}/model.pt
+# release 20 (session 27): the same four grid-head refits on twice release 19's train trajectories: seeds 240-479
+# of every object generated train-only beside data/vihope_x2's 0-239 and merged into data/vihope_x4 (the
+# network itself is still release 17's; validation and test are the default's)
+vihope-data generate --out data/vihope_extra240 --workers 2 --seed 240 --splits train
+vihope-data generate --out data/vihope_extra360 --workers 2 --seed 360 --splits train
+[ -f data/vihope_x4/manifest.json ] || vihope-data merge --out data/vihope_x4 "$DATA" data/vihope_extra120 \
+                                                      data/vihope_extra240 data/vihope_extra360
+REFIT_DATA=data/vihope_x4 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r20_x4_bins "0 1 2 3" --color-grid 4 --surface-grid 4 \
+             --rotation-bins 4096 --head-hidden 512,256 \
+             --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
+vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r20_x4_bins_s{0,1,2,3}/model.pt
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
@@ -176,7 +187,7 @@ vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --thre
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
 # the filters, each tuned on validation seeds: the shared one (methods without their own: ViTa-style,
-# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16, 17 and 18; face consensus was tried in session 10 and not
+# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16, 17, 18, 19 and 20; face consensus was tried in session 10 and not
 # adopted, see the file's note), and, with face consensus in the grid on the full suite's 220
 # validation trajectories (session 10), the refiner's and the oracle's
 vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
