@@ -107,9 +107,9 @@ REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r18_x2_surf
 vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r18_x2_surface_s{0,1,2,3}/model.pt
 # release 19 (session 26): the same four refits with heads that score a grid of 4,096 rotations (--rotation-bins
 # 4096, vihope/models/rotation_bins.py) and MLPs of [512, 256], on the same network and data
-REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r19_x2_bins "0 1 2 3" --color-grid 4 --surface-grid 4 \
-             --rotation-bins 4096 --head-hidden 512,256 \
-             --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
+grid_heads=(--color-grid 4 --surface-grid 4 --rotation-bins 4096 --head-hidden 512,256
+            --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head)
+REFIT_DATA=data/vihope_x2 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r19_x2_bins "0 1 2 3" "${grid_heads[@]}"
 vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r19_x2_bins_s{0,1,2,3}/model.pt
 # release 20 (session 27): the same four grid-head refits on twice release 19's train trajectories: seeds 240-479
 # of every object generated train-only beside data/vihope_x2's 0-239 and merged into data/vihope_x4 (the
@@ -118,9 +118,7 @@ vihope-data generate --out data/vihope_extra240 --workers 2 --seed 240 --splits 
 vihope-data generate --out data/vihope_extra360 --workers 2 --seed 360 --splits train
 [ -f data/vihope_x4/manifest.json ] || vihope-data merge --out data/vihope_x4 "$DATA" data/vihope_extra120 \
                                                       data/vihope_extra240 data/vihope_extra360
-REFIT_DATA=data/vihope_x4 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r20_x4_bins "0 1 2 3" --color-grid 4 --surface-grid 4 \
-             --rotation-bins 4096 --head-hidden 512,256 \
-             --init-modules encoder,decoder,generator,discriminator,image_encoder,image_pose_head
+REFIT_DATA=data/vihope_x4 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r20_x4_bins "0 1 2 3" "${grid_heads[@]}"
 vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r20_x4_bins_s{0,1,2,3}/model.pt
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt

@@ -10,9 +10,9 @@ of Zhou et al. (CVPR 2019; output 6, Gram-Schmidt to a matrix, then a quaternion
 project's CPU training budget a direct quaternion head did not learn rotation at all within 6
 epochs (validation angular error stayed at ~125 deg, chance level), the known effect of the
 discontinuity of 4-D rotation parameterisations. The heads' outputs and losses are unchanged.
-A third representation, "bins" (not in the paper; the shipped release 19), scores the rotations of a
-grid of SO(3) and is trained by cross-entropy: :mod:`vihope.models.rotation_bins`. Its forward pass's
-dict also carries the scores, ``rotation_logits``, for the loss.
+A third representation, "bins" (not in the paper; the shipped heads since release 19), scores the
+rotations of a grid of SO(3) and is trained by cross-entropy: :mod:`vihope.models.rotation_bins`. Its
+forward pass's dict also carries the scores, ``rotation_logits``, for the loss.
 
 Input standardisation: the learned parts of the heads' input (latents, image features) are of order
 1, but ``mu^p`` (metres, a spread of ~2 cm about ~0.4 m) and ``sigma^p`` (a few cm) are not.
