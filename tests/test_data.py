@@ -17,6 +17,7 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.splits import check_disjoint_seeds, held_out_object_split, trajectory_seeds
 from vihope.data.synthetic import synthetic_objects
 from vihope.geometry import transform_points
+from vihope.models.inputs import MIN_POINTS
 from vihope.preprocess import PreprocessConfig
 from vihope.voxels import VoxelConfig, voxelize
 
@@ -217,3 +218,39 @@ def test_evenly_spaced_view_covers_every_object(tmp_path):
     assert ds.evenly_spaced(None) is ds and ds.evenly_spaced(10 ** 6) is ds
     with pytest.raises(ValueError, match="n must be"):
         ds.evenly_spaced(0)
+
+
+def test_dataset_rows_are_the_shards_usable_rows_in_manifest_order(synthetic_root, tmp_path):
+    # Loading filters each shard as it is read and copies it into place: the result is the shards'
+    # own rows, in the manifest's order, less exactly the samples with too few points.
+    import shutil
+    root = tmp_path / "sparse"
+    shutil.copytree(synthetic_root, root)
+    m = read_manifest(root)
+    files = [e["file"] for e in m["shards"] if e["split"] == "train"]
+    first = {k: v for k, v in read_shard(root / files[1]).items() if k != "split"}
+    first["depth_count"][:2] = 0                                      # two samples lose their depth points
+    first["tactile_count"][1:3] = MIN_POINTS - 1                       # one of them its tactile points too
+    write_shard(root / files[1], {**first, "split": "train"})
+    ds = VisuoTactileDataset(root, "train", compute_targets=False)
+    shards = [read_shard(root / f) for f in files]
+    rows = {k: np.concatenate([s[k] for s in shards]) for k in ("pose", "depth_count", "tactile_count", "traj_seed")}
+    usable = rows["depth_count"] + rows["tactile_count"] >= MIN_POINTS
+    assert ds.n_loaded == len(usable) and ds.n_dropped == int((~usable).sum()) == 1
+    for key in ("pose", "traj_seed", "tactile_count"):
+        np.testing.assert_array_equal(ds.data[key].numpy(), rows[key][usable])
+
+
+def test_dataset_refuses_a_manifest_that_undercounts_its_shards(synthetic_root, tmp_path):
+    import shutil
+    bad = tmp_path / "undercounted"
+    shutil.copytree(synthetic_root, bad)
+    m = read_manifest(bad)
+    m["shards"][0]["count"] = 1
+    (bad / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(ValueError, match="more samples than the manifest.s counts"):
+        VisuoTactileDataset(bad, "train", compute_targets=False)
+    del m["shards"][0]["count"]
+    (bad / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(ValueError, match="no sample count"):
+        VisuoTactileDataset(bad, "train", compute_targets=False)

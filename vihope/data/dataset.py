@@ -3,7 +3,9 @@
 Loading reads every complete shard of the split (the manifest's list), keeps the chosen objects,
 computes each sample's partial-cloud normalisation ``(mu^p, sigma^p)`` for the chosen modalities
 (the same function the model uses), drops samples with fewer than ``MIN_POINTS`` usable points,
-and caches the complete-shape voxels ``V^c`` bit-packed (4 KiB per sample at 32^3).
+and caches the complete-shape voxels ``V^c`` bit-packed (4 KiB per sample at 32^3). A shard is
+filtered as it is read and copied into arrays allocated once, so a split takes about 32 KiB a
+sample in memory (at the default 1,024 depth and 256 tactile points and 64-pixel crops).
 """
 
 from __future__ import annotations
@@ -71,13 +73,8 @@ class VisuoTactileDataset(Dataset):
         self.object_ids = resolve_object_ids(self.object_names, objects)
         self.library = ObjectLibrary.load(self.root, max_target_points)
         self._check_splits()
-        arrays = self._load_shards()
-        if tactile_limit is not None:
-            _limit_tactile(arrays, tactile_limit, np.random.default_rng(seed))
-        self.data: dict[str, torch.Tensor] = {k: torch.from_numpy(np.ascontiguousarray(arrays[k]))
-                                              for k in TENSOR_KEYS if k in arrays}
-        self.n_loaded = int(self.data["object_id"].shape[0]) if self.data else 0
-        self._normalise_and_filter()
+        self.data, self.n_loaded = self._load_shards(tactile_limit, seed)
+        self.n_dropped = self.n_loaded - len(self)
         self._packed: np.ndarray | None = self._compute_targets() if compute_targets else None
 
     # ----------------------------------------------------------------- loading
@@ -87,39 +84,66 @@ class VisuoTactileDataset(Dataset):
             seeds[e["split"]].update(e.get("traj_seeds", []))
         check_disjoint_seeds({k: np.array(sorted(v), dtype=np.int64) for k, v in seeds.items()})
 
-    def _load_shards(self) -> dict[str, np.ndarray]:
-        parts: dict[str, list[np.ndarray]] = {}
+    def _load_shards(self, tactile_limit: int | None, seed: int) -> tuple[dict[str, torch.Tensor], int]:
+        """Read the split's shards into arrays allocated once, keeping the chosen objects' usable samples.
+
+        Each shard is normalised and filtered as it is read and copied into place, so loading holds the
+        kept samples plus one shard (concatenating per-shard copies held about twice the split).
+
+        Returns:
+            the tensors (``TENSOR_KEYS``, ``mu`` ``(N, 3)``, ``sigma`` ``(N,)``) and the number of samples
+            of the chosen objects before the usability filter.
+        """
         keep_ids = set(self.object_ids)
-        for entry in self.manifest["shards"]:
-            if entry["split"] != self.split or not keep_ids.intersection(entry.get("object_ids", keep_ids)):
-                continue
-            shard = read_shard(self.root / entry["file"])
-            if shard["split"] != self.split:
-                raise ValueError(f"shard {entry['file']} says split {shard['split']!r}, the manifest {self.split!r}")
-            keep = np.isin(shard["object_id"], self.object_ids)
-            for key in TENSOR_KEYS:
-                if key in shard:
-                    parts.setdefault(key, []).append(shard[key][keep])
-        if not parts:
+        entries = [e for e in self.manifest["shards"]
+                   if e["split"] == self.split and keep_ids.intersection(e.get("object_ids", keep_ids))]
+        if not entries:
             raise ValueError(f"dataset {self.root} has no complete {self.split!r} shards for objects "
                              f"{[self.object_names[i] for i in self.object_ids]}; generate them first")
-        return {k: np.concatenate(v, axis=0) for k, v in parts.items()}
-
-    def _normalise_and_filter(self) -> None:
-        n = self.n_loaded
-        mu, sigma, usable = torch.zeros(n, 3), torch.zeros(n), torch.zeros(n, dtype=torch.bool)
-        for s in range(0, n, 1024):
-            sl = slice(s, s + 1024)
-            cloud = partial_cloud({k: self.data[k][sl] for k in ("depth_points", "depth_count", "tactile_points",
-                                                                 "tactile_count")}, self.use_depth, self.use_tactile)
-            mu[sl], sigma[sl], usable[sl] = cloud.mu, cloud.sigma, cloud.usable
-        self.data["mu"], self.data["sigma"] = mu, sigma
-        self.n_dropped = int((~usable).sum())
-        if self.n_dropped:
-            self.data = {k: v[usable] for k, v in self.data.items()}
-        if len(self) == 0:
+        uncounted = [e.get("file") for e in entries if not isinstance(e.get("count"), int)]
+        if uncounted:
+            raise ValueError(f"the manifest of {self.root} gives no sample count for shards {uncounted[:3]}: it was not "
+                             "written by vihope-data; regenerate the dataset")
+        capacity = sum(int(e["count"]) for e in entries)
+        rng = None if tactile_limit is None else np.random.default_rng(seed)
+        out: dict[str, np.ndarray] = {}
+        n_loaded = n_kept = 0
+        for entry in entries:
+            rows = self._read_rows(entry)
+            if rng is not None:
+                _limit_tactile(rows, tactile_limit, rng)
+            n_loaded += int(rows["object_id"].shape[0])
+            if n_loaded > capacity:
+                raise ValueError(f"the {self.split!r} shards of {self.root} hold more samples than the manifest's "
+                                 f"counts (their sum is {capacity}; {n_loaded} read by {entry['file']}): the manifest "
+                                 "does not describe these shards; regenerate the dataset")
+            rows = self._usable_rows(rows)
+            if not out:
+                out = {k: np.empty((capacity,) + v.shape[1:], dtype=v.dtype) for k, v in rows.items()}
+            m = int(rows["object_id"].shape[0])
+            for key, value in rows.items():
+                out[key][n_kept:n_kept + m] = value
+            n_kept += m
+        if n_kept == 0:
             raise ValueError(f"every {self.split!r} sample of {self.root} has fewer than the minimum number of "
                              "partial-cloud points for the chosen modalities")
+        return {k: torch.from_numpy(v[:n_kept]) for k, v in out.items()}, n_loaded
+
+    def _read_rows(self, entry: dict) -> dict[str, np.ndarray]:
+        """The chosen objects' rows of one manifest entry's shard (``TENSOR_KEYS`` present in it)."""
+        shard = read_shard(self.root / entry["file"])
+        if shard["split"] != self.split:
+            raise ValueError(f"shard {entry['file']} says split {shard['split']!r}, the manifest {self.split!r}")
+        keep = np.isin(shard["object_id"], self.object_ids)
+        return {key: shard[key][keep] for key in TENSOR_KEYS if key in shard}
+
+    def _usable_rows(self, rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """``rows`` with ``mu``/``sigma`` added, less the samples with too few partial-cloud points."""
+        cloud = partial_cloud({k: torch.from_numpy(rows[k]) for k in ("depth_points", "depth_count", "tactile_points",
+                                                                        "tactile_count")}, self.use_depth, self.use_tactile)
+        usable = cloud.usable.numpy()
+        rows = {**rows, "mu": cloud.mu.numpy(), "sigma": cloud.sigma.numpy()}
+        return rows if usable.all() else {k: v[usable] for k, v in rows.items()}
 
     def _compute_targets(self) -> np.ndarray:
         r = self.voxel.resolution
