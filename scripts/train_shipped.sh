@@ -187,10 +187,12 @@ vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpo
 # the filters, each tuned on validation seeds: the shared one (methods without their own: ViTa-style,
 # DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16, 17, 18, 19 and 20; face consensus was tried in session 10 and not
 # adopted, see the file's note), and, with face consensus in the grid on the full suite's 220
-# validation trajectories (session 10), the refiner's and the oracle's
+# validation trajectories (session 10), the refiner's and the oracle's; the refiner's was retuned for
+# release 20 in session 29 with confirm_agree_deg added to its grid (48 candidates, 12 min)
 vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
 vihope-bench tune-filter --suite standard --method ViHOPE --out assets/filter/pose_filter_vihope.json \
              --grid '{"rotation_measurement_noise": [0.08, 0.16, 0.32], "position_measurement_noise": [0.003, 0.006], "gate_deg": [35, 70, 120, 179.9], "confirm_frames": [3, 5, 8], "confirm_agree_deg": [25, 50]}'
 face_grid='{"face_window": [0, 50, 100], "confirm_frames": [3, 5], "gate_deg": [35, 50], "rotation_measurement_noise": [0.08, 0.16], "position_measurement_noise": [0.003]}'
-vihope-bench tune-filter --suite full --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_refine.json --grid "$face_grid"
+refine_grid='{"face_window": [0, 50, 100], "confirm_frames": [3, 5], "gate_deg": [35, 50], "confirm_agree_deg": [25, 50], "rotation_measurement_noise": [0.08, 0.16], "position_measurement_noise": [0.003]}'
+vihope-bench tune-filter --suite full --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_refine.json --grid "$refine_grid"
 vihope-bench tune-filter --suite full --method "Oracle (1 cm, 3 deg, 15% flips)" --out assets/filter/pose_filter_oracle.json --grid "$face_grid"
