@@ -85,8 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "of --lr-e2e (default 1, the paper's; 0 freezes the completion there)")
     p.add_argument("--lr-schedule", default=None, choices=LR_SCHEDULES,
                    help="per-stage learning-rate schedule (default: the preset's, constant)")
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--samples-per-epoch", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="samples per optimiser step (default: the preset's: 32, tiny 16)")
+    p.add_argument("--samples-per-epoch", type=int, default=None,
+                   help="samples drawn per epoch (default: the preset's: 6,144 for default, 64 for tiny, the whole "
+                        "train split for paper). With a fixed count an epoch is that many samples whatever the "
+                        "split's size, so the same epochs on a larger dataset are the same number of steps")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest on a shared 2-core CPU)")
     p.add_argument("--resnet34-weights", default=None, help="local torchvision ResNet-34 state dict (needs torchvision)")
     p.add_argument("--init-from", default=None,
