@@ -26,6 +26,11 @@ from vihope.train.trainer import Trainer
 __all__ = ["main", "build_parser"]
 
 
+def _preset_values(key: str) -> str:
+    """Each preset's value of a TrainConfig field, for help texts ("default 32, paper 32, tiny 16")."""
+    return ", ".join(f"{name} {PRESETS[name].get(key) or 'the whole train split'}" for name in sorted(PRESETS))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``vihope-train``."""
     p = argparse.ArgumentParser(prog="vihope-train", description=__doc__.split("\n")[0],
@@ -86,11 +91,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr-schedule", default=None, choices=LR_SCHEDULES,
                    help="per-stage learning-rate schedule (default: the preset's, constant)")
     p.add_argument("--batch-size", type=int, default=None,
-                   help="samples per optimiser step (default: the preset's: 32, tiny 16)")
+                   help=f"samples per optimiser step (default: the preset's: {_preset_values('batch_size')})")
     p.add_argument("--samples-per-epoch", type=int, default=None,
-                   help="samples drawn per epoch (default: the preset's: 6,144 for default, 64 for tiny, the whole "
-                        "train split for paper). With a fixed count an epoch is that many samples whatever the "
-                        "split's size, so the same epochs on a larger dataset are the same number of steps")
+                   help=f"samples drawn per epoch (default: the preset's: {_preset_values('samples_per_epoch')}). With "
+                        "a fixed count an epoch is that many samples whatever the split's size, so the same epochs "
+                        "on a larger dataset are the same number of steps")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest on a shared 2-core CPU)")
     p.add_argument("--resnet34-weights", default=None, help="local torchvision ResNet-34 state dict (needs torchvision)")
     p.add_argument("--init-from", default=None,
