@@ -120,6 +120,15 @@ vihope-data generate --out data/vihope_extra360 --workers 2 --seed 360 --splits 
                                                       data/vihope_extra240 data/vihope_extra360
 REFIT_DATA=data/vihope_x4 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r20_x4_bins "0 1 2 3" "${grid_heads[@]}"
 vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r20_x4_bins_s{0,1,2,3}/model.pt
+# release 21 (sessions 30-31): the same four grid-head refits on twice release 20's train trajectories: seeds
+# 480-959 of every object generated train-only beside data/vihope_x4's 0-479 and merged into data/vihope_x8 (an
+# epoch is 6,144 samples whatever the split's size, so these are release 20's optimiser steps exactly)
+for extra in 480 600 720 840; do
+  vihope-data generate --out data/vihope_extra$extra --workers 2 --seed $extra --splits train
+done
+[ -f data/vihope_x8/manifest.json ] || vihope-data merge --out data/vihope_x8 "$DATA" data/vihope_extra{120,240,360,480,600,720,840}
+REFIT_DATA=data/vihope_x8 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r21_x8_bins "0 1 2 3" "${grid_heads[@]}"
+vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r21_x8_bins_s{0,1,2,3}/model.pt
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
@@ -185,8 +194,8 @@ vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --thre
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
 # the filters, each tuned on validation seeds: the shared one (methods without their own: ViTa-style,
-# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16, 17, 18, 19 and 20; face consensus was tried in session 10 and not
-# adopted, see the file's note), and, with face consensus in the grid on the full suite's 220
+# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16, 17, 18, 19, 20 and 21; face consensus was tried in session 10 and not
+# adopted, README "Face consensus"), and, with face consensus in the grid on the full suite's 220
 # validation trajectories (session 10), the refiner's and the oracle's; the refiner's was retuned for
 # release 20 in session 29 with confirm_agree_deg added to its grid (48 candidates, 12 min)
 vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
