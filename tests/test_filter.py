@@ -347,6 +347,38 @@ def test_tune_filter_prefers_gating_on_flipped_validation_data():
         tune_filter(trajectories, [])
 
 
+def test_filter_tuning_imports_first_in_a_fresh_interpreter():
+    import subprocess
+    import sys
+
+    # vihope.filter re-exports the tuning helpers and vihope.filter_tuning imports PoseFilter from it:
+    # either may be the first import of a process (a spawned scoring worker imports filter_tuning)
+    code = ("import vihope.filter_tuning as t, vihope.filter as f; "
+            "assert f.score_filter is t.score_filter and f.load_filter_config is t.load_filter_config")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    with pytest.raises(AttributeError, match="has no attribute 'nosuch'"):
+        import vihope.filter
+
+        vihope.filter.nosuch
+
+
+def test_score_candidates_in_worker_processes_gives_the_same_scores():
+    rng = np.random.default_rng(14)
+    pos, quat = smooth_trajectory(rng, n=60)
+    trajectories = [(np.concatenate([pos, quat], 1), noisy_estimates(rng, pos, quat, flip_frames(rng, 60)))]
+    grid = {"gate_deg": [179.9, 50.0, 35.0], "confirm_frames": [3, 5]}
+    one = score_candidates(trajectories, grid)
+    two = score_candidates(trajectories, grid, workers=2)
+    assert [c for c, _ in two] == [c for c, _ in one]
+    assert [score for _, score in two] == [score for _, score in one]      # the same floats, not close ones
+    assert len({score for _, score in one}) > 1                             # the grid's candidates differ
+    with pytest.raises(ValueError, match="workers must be a positive integer, got 0"):
+        score_candidates(trajectories, grid, workers=0)
+    with pytest.raises(ValueError, match="trajectory 0 must be"):
+        score_candidates([(np.zeros((2, 7)),)], grid, workers=2)
+
+
 @pytest.mark.parametrize("kwargs, field", [
     ({"dt": 0.0}, "dt"),
     ({"gate_deg": 200.0}, "gate_deg"),

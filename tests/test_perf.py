@@ -152,6 +152,25 @@ def test_latency_command_times_a_baseline_in_alternating_rounds(capsys, tmp_path
     assert "--rounds must be >= 1, got 0" in capsys.readouterr().err
 
 
+def test_latency_command_sets_torch_threads_for_the_run(capsys):
+    import json
+
+    import torch
+
+    from vihope_env.cli.bench import main
+
+    before = torch.get_num_threads()
+    try:
+        assert main(["latency", "-n", "2", "--batch-size", "2", "--no-voxels", "--threads", "1"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["torch_threads"] == 1 and out["estimator"]["torch_threads"] == 1
+        assert torch.get_num_threads() == 1          # process-wide, as the help says
+    finally:
+        torch.set_num_threads(before)
+    assert main(["latency", "--threads", "0"]) == 2
+    assert "--threads must be >= 1, got 0" in capsys.readouterr().err
+
+
 def test_filter_update_ms_times_real_updates():
     from vihope.frame import PoseEstimate
     from vihope_env.bench.latency import filter_update_ms

@@ -263,7 +263,8 @@ def test_tune_filter_on_a_named_oracle_prefers_face_consensus(tmp_path):
     assert [c["confirm_frames"] for c in info["candidates"]] == [3, 3]
     assert info["candidates"][1]["score"] == info["score_tuned"] < info["candidates"][0]["score"]
     # a grid holding the default (confirm_frames 4, face_window 0) reports that candidate's score as the default's
-    _, with_default = tune_on_validation(str(path), "oracle", {"face_window": [0, 40]}, progress=False)
+    # (scored in two worker processes: the same scores as in one)
+    _, with_default = tune_on_validation(str(path), "oracle", {"face_window": [0, 40]}, progress=False, workers=2)
     assert with_default["score_default"] == with_default["candidates"][0]["score"] == info["score_default"]
     with pytest.raises(ValueError, match="no method 'nosuch' to tune on"):
         tune_on_validation(str(path), "nosuch", progress=False)

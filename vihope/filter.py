@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
@@ -371,6 +372,17 @@ class PoseFilter:
                         f"{self.config.gate_deg:.0f} deg ({len(self._pending)}/{self.config.confirm_frames} to confirm)")
 
 
-# The tuning helpers live in their own module; re-exported here, where users have imported them from.
-# (At the end: vihope.filter_tuning imports PoseFilter from this module.)
-from vihope.filter_tuning import load_filter_config, score_candidates, score_filter, tune_filter  # noqa: E402
+# The tuning helpers live in their own module, which imports PoseFilter from this one; they are
+# re-exported here, where users have imported them from, on first use (PEP 562), so that either
+# module can be imported first (a spawned worker of score_candidates imports vihope.filter_tuning).
+_TUNING_NAMES = ("load_filter_config", "score_candidates", "score_filter", "tune_filter")
+if TYPE_CHECKING:   # what static tools see; at run time __getattr__ below serves these names
+    from vihope.filter_tuning import load_filter_config, score_candidates, score_filter, tune_filter
+
+
+def __getattr__(name: str):
+    if name in _TUNING_NAMES:
+        from vihope import filter_tuning
+
+        return getattr(filter_tuning, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

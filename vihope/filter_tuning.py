@@ -112,15 +112,44 @@ def _expand_candidates(candidates: Sequence[PoseFilterConfig] | Mapping[str, Seq
 
 def score_candidates(trajectories: Sequence[Trajectory],
                      candidates: Sequence[PoseFilterConfig] | Mapping[str, Sequence],
-                     base: PoseFilterConfig = PoseFilterConfig()) -> list[tuple[PoseFilterConfig, float]]:
+                     base: PoseFilterConfig = PoseFilterConfig(), workers: int = 1
+                     ) -> list[tuple[PoseFilterConfig, float]]:
     """Every candidate config with its :func:`score_filter` on ``trajectories``, in the candidates'
-    order (arguments as :func:`tune_filter`): the margin by which the best one wins."""
+    order (arguments as :func:`tune_filter`): the margin by which the best one wins.
+
+    ``workers`` > 1 scores the candidates in that many worker processes (started with "spawn", each
+    sent the trajectories once); the scores are the same as with one, candidate for candidate.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
     configs = _expand_candidates(candidates, base)
     if not configs:
         raise ValueError("candidates is empty: give at least one PoseFilterConfig or one value per field")
     if not trajectories:
         raise ValueError("trajectories is empty: give validation (true_poses, estimates) pairs")
-    return [(c, score_filter(c, trajectories)) for c in configs]
+    for i, traj in enumerate(trajectories):     # malformed input fails here, not inside a worker
+        _unpack(traj, i)
+    workers = min(workers, len(configs))
+    if workers == 1:
+        return [(c, score_filter(c, trajectories)) for c in configs]
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_keep_trajectories,
+                             initargs=(list(trajectories),)) as pool:
+        return list(zip(configs, pool.map(_score_kept, configs)))
+
+
+_KEPT: list = []
+
+
+def _keep_trajectories(trajectories: list) -> None:
+    """Worker initialiser of :func:`score_candidates`: the trajectories every candidate is scored on."""
+    _KEPT[:] = trajectories
+
+
+def _score_kept(config: PoseFilterConfig) -> float:
+    return score_filter(config, _KEPT)
 
 
 def best_candidate(scored: Sequence[tuple[PoseFilterConfig, float]]) -> tuple[PoseFilterConfig, float]:

@@ -58,19 +58,27 @@ def filter_update_ms(estimates: list, symmetry: dict | None, dt: float, repeats:
 
 
 def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 32, baseline: str | None = None,
-                rounds: int = 5, stages: bool = False, decode_voxels: bool = True) -> dict:
+                rounds: int = 5, stages: bool = False, decode_voxels: bool = True,
+                threads: int | None = None) -> dict:
     """Latency of the checkpoint's estimator (None = shipped ViHOPE), of ICP and of one filter update
     (on the estimator's outputs), same frames, same run. With ``baseline`` (a checkpoint path or
     shipped name), also :func:`vihope.timing.compare_latency` of the two in ``rounds`` alternating
     rounds of ``n`` calls each, under ``"comparison"``. With ``stages``, also the batch-1 time of
     each stage (:func:`vihope.timing.stage_times`), under ``"stages"``. ``decode_voxels=False`` times
-    the estimators without decoding the completed shape (pose only; ``"decode_voxels"`` in the output)."""
+    the estimators without decoding the completed shape (pose only; ``"decode_voxels"`` in the output).
+    ``threads`` sets ``torch.set_num_threads`` (process-wide) before the estimators load, so their
+    worker thread (:attr:`vihope.estimator.ViHOPE.concurrent`) starts with it too; None keeps torch's
+    default (one per core). ``"torch_threads"`` in the output says which ran."""
     import torch
 
     from vihope.estimator import load_estimator, measure_latency, resolve_checkpoint
     from vihope.timing import compare_latency, stage_times, time_calls
     from vihope_env.estimators import make_icp_tracker
 
+    if threads is not None:
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"latency: threads must be a positive integer or None, got {threads!r}")
+        torch.set_num_threads(threads)
     path = resolve_checkpoint(checkpoint)
     base_path = None if baseline is None else resolve_checkpoint(baseline)
     for p in (path, base_path):     # a missing file fails before any frame is recorded or timed
@@ -106,13 +114,16 @@ def add_latency_command(sub) -> None:
                    help="also the batch-1 median of each stage: preprocessing, each network module, the rest")
     p.add_argument("--no-voxels", action="store_true",
                    help="pose only: the estimators do not decode the completed voxels (ViHOPE(decode_voxels=False))")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads for the whole run (default: torch's, one per core); the benchmark suites "
+                        "run ViHOPE with 1")
 
     def _run(args: argparse.Namespace) -> int:
-        for name in ("n", "batch_size", "rounds"):
-            if getattr(args, name) < 1:
+        for name in ("n", "batch_size", "rounds", "threads"):
+            if getattr(args, name) is not None and getattr(args, name) < 1:
                 raise ValueError(f"latency: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
         print(json.dumps(run_latency(args.checkpoint, args.n, args.batch_size, args.baseline, args.rounds,
-                                      args.stages, not args.no_voxels), indent=2))
+                                      args.stages, not args.no_voxels, args.threads), indent=2))
         return 0
 
     p.set_defaults(func=_run)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 
 __all__ = ["tune_on_validation", "add_tune_command", "DEFAULT_GRID"]
 
@@ -24,8 +25,9 @@ DEFAULT_GRID = {
 
 
 def tune_on_validation(suite_name: str, method_name: str | None = None, grid: dict | None = None,
-                       progress: bool = True) -> tuple[dict, dict]:
-    """Record the suite's objects on validation seeds, estimate with one method, grid-search the filter.
+                       progress: bool = True, workers: int = 1) -> tuple[dict, dict]:
+    """Record the suite's objects on validation seeds, estimate with one method, grid-search the filter
+    (the candidates scored in ``workers`` processes: :func:`vihope.filter_tuning.score_candidates`).
 
     Returns (PoseFilterConfig fields, info about the search).
     """
@@ -51,7 +53,7 @@ def tune_on_validation(suite_name: str, method_name: str | None = None, grid: di
     data = [(t.poses, run_on_trajectory(estimator, t, None)[0], t.symmetry) for t in trajs]
     base = PoseFilterConfig(dt=SimConfig().timestep * SimConfig().n_substeps)
     grid = grid or DEFAULT_GRID
-    scored = score_candidates(data, grid, base=base)
+    scored = score_candidates(data, grid, base=base, workers=workers)
     best, best_score = best_candidate(scored)
     # the default's score: the grid's, when the grid holds the default (scoring is deterministic)
     score_default = next((score for config, score in scored if config == base), None)
@@ -74,6 +76,8 @@ def add_tune_command(sub) -> None:
     p.add_argument("--grid", default=None,
                    help='JSON object of PoseFilterConfig field -> list of values to search, e.g. '
                         '\'{"gate_deg": [35, 90], "confirm_frames": [3, 5]}\' (default: DEFAULT_GRID)')
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes scoring the grid's candidates (default: one a core; the same scores with any)")
 
     def _run(args: argparse.Namespace) -> int:
         from vihope.report import write_json   # (matplotlib: not at CLI start-up)
@@ -86,7 +90,9 @@ def add_tune_command(sub) -> None:
                 raise ValueError(f"--grid must be a JSON object, got {args.grid!r} ({e})") from e
             if not isinstance(grid, dict) or not all(isinstance(v, list) and v for v in grid.values()):
                 raise ValueError(f"--grid must map PoseFilterConfig fields to non-empty lists, got {args.grid!r}")
-        fields, info = tune_on_validation(args.suite, args.method, grid)
+        if args.workers < 1:
+            raise ValueError(f"tune-filter: --workers must be >= 1, got {args.workers}")
+        fields, info = tune_on_validation(args.suite, args.method, grid, workers=args.workers)
         out = write_json(args.out, {**fields, "_tuned_on": info})   # atomic: never a half-written file
         print(json.dumps({"written": str(out), **info}, indent=1))
         return 0
