@@ -125,6 +125,11 @@ def test_latency_command_reports_estimator_icp_and_filter(capsys):
     assert out["icp_median_ms_batch1"] > 0
     assert 0 < out["filter_update_median_ms"] < est["median_ms_batch1"] * 10
     assert out["decode_voxels"] is True
+    import torch
+
+    # the host is part of the figure: the CPU, its core count, the kernels torch dispatches to
+    assert out["cpu"]["model"] and out["cpu"]["cores"] >= 1
+    assert out["cpu"]["torch_capability"] == torch.backends.cpu.get_cpu_capability()
     # pose only: the decoder never runs, so the stage table has no decoder row
     assert main(["latency", "-n", "2", "--batch-size", "2", "--stages", "--no-voxels"]) == 0
     pose_only = json.loads(capsys.readouterr().out)

@@ -63,6 +63,7 @@ def test_runtime_info_names_the_stack():
     assert "gl" not in info
     assert isinstance(info["cpu"]["model"], str) and info["cpu"]["model"]
     assert info["cpu"]["simd"] is None or set(info["cpu"]["simd"]) <= set(SIMD_FLAGS)
+    assert info["cpu"]["cores"] >= 1 and isinstance(info["cpu"]["torch_capability"], str)
 
 
 def test_report_lines_show_digests_and_a_gl_failure():
@@ -71,3 +72,8 @@ def test_report_lines_show_digests_and_a_gl_failure():
     lines = "\n".join(provenance_markdown({"frames": {"truth": "0" * 16, "rgb": "ab" * 8}, "runtime": rt}))
     assert "## Provenance" in lines and "truth `0000000000000000`" in lines and "rgb `abababababababab`" in lines
     assert "RuntimeError: no display" in lines and f"numpy {np.__version__}" in lines
+    assert f"{rt['cpu']['cores']} cores, torch kernels {rt['cpu']['torch_capability']}" in lines
+    # a results file written before the core count and torch kernels were recorded still reports
+    old = {**rt, "cpu": {"model": "Old CPU", "simd": ["avx2"]}}
+    old_lines = "\n".join(provenance_markdown({"frames": {"truth": "0" * 16}, "runtime": old}))
+    assert "CPU: Old CPU (avx2); GL:" in old_lines

@@ -68,11 +68,14 @@ def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 3
     the estimators without decoding the completed shape (pose only; ``"decode_voxels"`` in the output).
     ``threads`` sets ``torch.set_num_threads`` (process-wide) before the estimators load, so their
     worker thread (:attr:`vihope.estimator.ViHOPE.concurrent`) starts with it too; None keeps torch's
-    default (one per core). ``"torch_threads"`` in the output says which ran."""
+    default (one per core). ``"torch_threads"`` in the output says which ran, ``"cpu"``
+    (:func:`vihope_env.bench.provenance.cpu_info`) on what: the same network is 3 ms on one of this
+    project's 2-core hosts and 18 ms on another."""
     import torch
 
     from vihope.estimator import load_estimator, measure_latency, resolve_checkpoint
     from vihope.timing import compare_latency, stage_times, time_calls
+    from vihope_env.bench.provenance import cpu_info
     from vihope_env.estimators import make_icp_tracker
 
     if threads is not None:
@@ -87,7 +90,7 @@ def run_latency(checkpoint: str | None = None, n: int = 100, batch_size: int = 3
     frames, info = collect_frames(batch_size, with_info=True)
     est = load_estimator(path, decode_voxels=decode_voxels)
     out = {"checkpoint": str(path), "torch_threads": torch.get_num_threads(), "decode_voxels": decode_voxels,
-           "estimator": measure_latency(est, frames, n=n)}
+           "cpu": cpu_info(), "estimator": measure_latency(est, frames, n=n)}
     out["filter_update_median_ms"] = filter_update_ms([est.estimate(f) for f in frames],
                                                       info.get("symmetry"), info["dt"])
     if stages:

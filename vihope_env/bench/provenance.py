@@ -10,6 +10,7 @@ user comparing numbers with the README can see whether their simulator produced 
 from __future__ import annotations
 
 import hashlib
+import os
 import platform
 import subprocess
 from importlib import metadata
@@ -17,7 +18,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-__all__ = ["trajectory_digests", "runtime_info", "provenance_markdown", "TRACKED_PACKAGES", "SIMD_FLAGS"]
+__all__ = ["trajectory_digests", "runtime_info", "cpu_info", "provenance_markdown", "TRACKED_PACKAGES", "SIMD_FLAGS"]
 
 #: Packages whose version can change a run's frames or estimates.
 TRACKED_PACKAGES = ("mujoco", "dm-control", "numpy", "scipy", "torch", "trimesh", "embreex", "PyOpenGL",
@@ -57,9 +58,12 @@ def trajectory_digests(trajectories: Iterable[Any]) -> dict[str, str]:
     return {k: h.hexdigest()[:16] for k, h in streams.items()}
 
 
-def _cpu() -> dict[str, Any]:
-    """Model name and the vector-unit flags of the first CPU (Linux ``/proc/cpuinfo``; elsewhere
-    ``platform.processor()`` and no flags)."""
+def cpu_info() -> dict[str, Any]:
+    """``{"model", "simd", "cores", "torch_capability"}``: model name and the vector-unit flags of the
+    first CPU (Linux ``/proc/cpuinfo``; elsewhere ``platform.processor()`` and ``simd`` None), the
+    logical core count, and the vector unit torch's kernels dispatch to (``"AVX2"``, ``"AVX512"``, ...;
+    None without torch). The same network runs 3-18 ms a frame across this project's 2-core hosts
+    (README, "Speed"): a latency figure means little without these."""
     model, flags = None, None
     try:
         with open("/proc/cpuinfo") as fh:
@@ -74,7 +78,17 @@ def _cpu() -> dict[str, Any]:
                     break
     except OSError:
         pass
-    return {"model": model or platform.processor() or "unknown", "simd": flags}
+    return {"model": model or platform.processor() or "unknown", "simd": flags, "cores": os.cpu_count(),
+            "torch_capability": _torch_capability()}
+
+
+def _torch_capability() -> str | None:
+    """``torch.backends.cpu.get_cpu_capability()``, None where torch is not installed."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    return str(torch.backends.cpu.get_cpu_capability())
 
 
 def _gl() -> dict[str, str]:
@@ -112,7 +126,7 @@ def runtime_info(gl: bool = True) -> dict[str, Any]:
     Args:
         gl: also open a MuJoCo GL context to read the renderer strings (False: skip, e.g. without a display).
     Returns:
-        ``{"python", "platform", "cpu": {"model", "simd"}, "packages": {name: version | None},
+        ``{"python", "platform", "cpu": cpu_info(), "packages": {name: version | None},
         "mesa_package": str | None, "gl": {...}}``.
     """
     packages: dict[str, str | None] = {}
@@ -121,7 +135,7 @@ def runtime_info(gl: bool = True) -> dict[str, Any]:
             packages[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             packages[name] = None
-    info: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform(), "cpu": _cpu(),
+    info: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform(), "cpu": cpu_info(),
                             "packages": packages, "mesa_package": _debian_package("libgl1-mesa-dri")}
     if gl:
         info["gl"] = _gl()
@@ -138,6 +152,14 @@ def provenance_markdown(provenance: dict[str, Any]) -> list[str]:
     return ["## Provenance", "",
             "Frame digests (SHA-256, first 16 hex digits of each recorded stream; equal digests, bit-identical "
             "inputs): " + ", ".join(f"{k} `{v}`" for k, v in digests.items()) + ".  ",
-            f"CPU: {cpu['model']} ({', '.join(cpu['simd'] or ['flags unknown'])}); GL: {gl_text}"
+            f"CPU: {cpu['model']} ({', '.join(cpu['simd'] or ['flags unknown'])}{_cores_and_kernels(cpu)}); GL: {gl_text}"
             + (f" (Debian libgl1-mesa-dri {rt['mesa_package']})" if rt.get("mesa_package") else "") + ".  ",
             f"Python {rt['python']} on {rt['platform']}; {pk}.", ""]
+
+
+def _cores_and_kernels(cpu: dict[str, Any]) -> str:
+    """``"; 2 cores, torch kernels AVX512"`` from :func:`cpu_info`'s fields (empty for results files
+    written before they were recorded)."""
+    parts = ([f"{cpu['cores']} cores"] if cpu.get("cores") else []) + (
+        [f"torch kernels {cpu['torch_capability']}"] if cpu.get("torch_capability") else [])
+    return "; " + ", ".join(parts) if parts else ""
