@@ -21,10 +21,14 @@ and Angular-S with a perfect face decision (the best of the declared symmetry's 
 the estimate, for the near-symmetric objects, whose Angular-S does not fold them): how much of the
 error a face classifier could take at most.
 
+``decode``: the checkpoint's grid probabilities decoded by the mean shift alone and with the rotation
+fit (:mod:`vihope.models.rotation_fit`), per object and paired over trajectories.
+
     python scripts/probe_rotation.py heads --data data/vihope_default [--latent true] [--hypotheses 2]
     python scripts/probe_rotation.py heads --data data/vihope_default --rotation-bins 4096 --hidden 512,256
     python scripts/probe_rotation.py face --data data/vihope_default [--checkpoint PATH]
     python scripts/probe_rotation.py oracle --data data/vihope_default [--checkpoint PATH]
+    python scripts/probe_rotation.py decode --data data/vihope_default [--split test] [--modes 2] [--checkpoint PATH]
 """
 
 from __future__ import annotations
@@ -38,9 +42,11 @@ import torch
 from vihope.checkpoint import load_model
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.geometry import quat_multiply
-from vihope.metrics import angular_error_deg
+from vihope.metrics import angular_error_deg, clustered_mean_ci95
 from vihope.models.inputs import partial_cloud
 from vihope.models.pose_heads import PoseHeads
+from vihope.models.rotation_bins import grid_spacing, probabilities_to_quat, rotation_grid
+from vihope.models.rotation_fit import fit_rotation
 from vihope.models.surface_features import surface_feature
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import preset, stage_lr
@@ -183,9 +189,72 @@ def probe_oracle(args: argparse.Namespace) -> None:
           f"{np.mean(errors > 30):.1%}), flips {np.mean(errors > 90):.1%}; with a perfect face decision {best.mean():.2f} deg")
 
 
+def probe_decode(args: argparse.Namespace) -> None:
+    """The checkpoint's averaged grid probabilities decoded two ways, on one split: the mean shift
+    alone (``fit=False``, releases 19-21 as first shipped) and with the rotation fit
+    (:mod:`vihope.models.rotation_fit`, the default since session 33); per object, and paired."""
+    model, mc, _, _ = load_model(args.checkpoint)
+    if mc.rotation_representation != "bins":
+        raise SystemExit(f"decode: {args.checkpoint} regresses its rotation ({mc.rotation_representation!r}); "
+                         "only grid heads ('bins') are decoded")
+    ds = VisuoTactileDataset(args.data, args.split, compute_targets=False, voxel=mc.voxel)
+    cache = head_feature_cache(model, ds)
+    with torch.no_grad():
+        _, raw = model.heads._member_raw(cache.features, cache.mu, cache.sigma) if mc.head_members > 1 else (
+            None, model.heads(cache.features, cache.mu, cache.sigma, all_hypotheses=True)["rotation_logits"][None])
+        probs = torch.softmax(raw.double(), dim=-1).mean(dim=0)
+    q_true, oid = cache.pose[:, 3:].double().numpy(), cache.object_id.numpy()
+    groups = oid * 10**6 + ds.data["traj_seed"].numpy().astype(np.int64)
+    shift, fit = (angular_sym_errors(q_true, probabilities_to_quat(probs, mc.rotation_bins, fit=f).numpy(), oid,
+                                     ds.library.symmetries) for f in (False, True))
+    for o in np.unique(oid):
+        sel = oid == o
+        print(f"{ds.object_names[int(o)]:18s} Angular-S mean shift {shift[sel].mean():5.1f} deg, fitted {fit[sel].mean():5.1f} "
+              f"(median {np.median(shift[sel]):4.1f} -> {np.median(fit[sel]):4.1f})")
+    diff, half, n = clustered_mean_ci95(fit - shift, groups)
+    print(f"{args.split} ({len(fit)} frames, {n} trajectories): Angular-S {shift.mean():.3f} -> {fit.mean():.3f} deg "
+          f"(median {np.median(shift):.2f} -> {np.median(fit):.2f}; paired {diff:+.3f} +- {half:.3f}, 95% over trajectories)")
+    if args.modes > 1:     # tried in session 33, not shipped: the mode of least expected error
+        least = angular_sym_errors(q_true, _least_expected_error(probs.numpy(), mc.rotation_bins, args.modes), oid,
+                                   ds.library.symmetries)
+        diff, half, _ = clustered_mean_ci95(least - fit, groups)
+        print(f"least expected error among {args.modes} modes: Angular-S {least.mean():.3f} deg "
+              f"(paired against the fit {diff:+.3f} +- {half:.3f})")
+        for o in np.unique(oid):
+            sel = oid == o
+            d, h, _ = clustered_mean_ci95(least[sel] - fit[sel], groups[sel])
+            print(f"  {ds.object_names[int(o)]:18s} {d:+.2f} +- {h:.2f} deg")
+
+
+def _least_expected_error(p: np.ndarray, bins: int, modes: int, apart: float = 8.0) -> np.ndarray:
+    """``(B, 4)``: of the ``modes`` largest peaks of ``(B, N)`` grid probabilities, each more than
+    ``apart`` spacings from the larger ones and decoded (mean shift on its neighbourhood, then the
+    fit), the one whose expected angle to the grid under ``p`` is least."""
+    grid, spacing = rotation_grid(bins).numpy(), grid_spacing(bins)
+    reach = np.cos(0.5 * apart * spacing)
+    best = np.empty((len(p), 4))
+    for b in range(len(p)):
+        left, cost = p[b].copy(), np.inf
+        for _ in range(modes):
+            peak = int(left.argmax())
+            if not left[peak] > 0:
+                break
+            region = np.abs(grid @ grid[peak]) >= reach
+            start = probabilities_to_quat(torch.from_numpy(np.where(region, p[b], 0.0)[None]), bins, fit=False).numpy()
+            q = fit_rotation(p[b:b + 1], grid, spacing, start)[0]
+            expected = float(p[b] @ (2.0 * np.arccos(np.minimum(np.abs(grid @ q), 1.0))))
+            if expected < cost:
+                best[b], cost = q, expected
+            left[region] = 0.0
+    return best
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("probe", choices=("heads", "face", "oracle"))
+    p.add_argument("probe", choices=("heads", "face", "oracle", "decode"))
+    p.add_argument("--split", default="val", help="decode: the split to score (default val)")
+    p.add_argument("--modes", type=int, default=0,
+                   help="decode: also the least-expected-error choice among this many modes (tried, not shipped)")
     p.add_argument("--data", required=True)
     p.add_argument("--checkpoint", default="assets/checkpoints/vihope_default.pt")
     p.add_argument("--latent", choices=("predicted", "true"), default="predicted")
@@ -204,7 +273,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    {"heads": probe_heads, "face": probe_face, "oracle": probe_oracle}[args.probe](args)
+    {"heads": probe_heads, "face": probe_face, "oracle": probe_oracle, "decode": probe_decode}[args.probe](args)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ import sys
 import numpy as np
 
 # Run twice: in a child process where ``import numba`` fails, and here. It prints the estimates and a
-# crop as JSON. The model reads both compiled features (surface orientation, colour grid).
+# crop as JSON. The model reads both compiled features (surface orientation, colour grid); the grid
+# decoder's rotation fit (vihope.models.rotation_fit) runs on random grid probabilities.
 ESTIMATE = """
 import json, sys
 import numpy as np
@@ -28,8 +29,13 @@ est = ViHOPE(build_model(config, seed=0).eval(), config,
              PreprocessConfig(crop_size=32, max_depth_points=256, max_tactile_points=64))
 outs = est.estimate_batch(frames) + [est.estimate(frames[0])]
 crop = crop_and_resize(frames[0].rgb, np.array([5, 7, 50, 41]), 24)
+import torch
+from vihope.models.rotation_bins import probabilities_to_quat
+probs = torch.softmax(torch.from_numpy(np.random.default_rng(3).normal(size=(3, 1027)) * 4.0), dim=1)
+fitted = probabilities_to_quat(probs, 1024)                 # the grid decoder's compiled rotation fit
 print(json.dumps({"numba": jit.AVAILABLE, "position": [o.position.tolist() for o in outs],
-                  "quaternion": [o.quaternion.tolist() for o in outs], "crop": crop.tolist()}))
+                  "quaternion": [o.quaternion.tolist() for o in outs], "crop": crop.tolist(),
+                  "fitted": fitted.tolist()}))
 """
 
 
@@ -46,3 +52,4 @@ def test_estimates_without_numba_match_the_compiled_ones():
     np.testing.assert_allclose(plain["position"], compiled["position"], atol=1e-7)
     np.testing.assert_allclose(plain["quaternion"], compiled["quaternion"], atol=1e-5)
     assert plain["crop"] == compiled["crop"]                       # the resample's rounding, exactly
+    np.testing.assert_allclose(plain["fitted"], compiled["fitted"], atol=1e-9)

@@ -7,8 +7,10 @@ of 29 deg, a quarter of the frames over 30 deg. Here ``T^r`` scores ``N`` rotati
 super-Fibonacci grid (Alexa, CVPR 2022: near-uniform on SO(3); about 9 deg between neighbours at
 ``N = 4096``) and is trained by cross-entropy against a soft target (:func:`soft_bin_targets`).
 The estimate (:func:`bins_to_quat`) starts at the top-scoring rotation and takes a few mean shifts
-over the grid, which interpolates between its rotations (median error 2.6 deg on exact targets at
-``N = 4096``) and stays on one mode of a two-mode score.
+over the grid, which stays on one mode of a two-mode score and interpolates between its rotations
+(median error 2.3-2.7 deg on exact targets at ``N = 4096``), then fits the target's own form to the
+probabilities near that mode (:mod:`vihope.models.rotation_fit`, since session 33: well under a
+tenth of a degree on exact targets; release 21's validation median 3.63 -> 2.84 deg).
 
 Shapes: grid ``(N, 4)`` float64 wxyz with ``w >= 0``; logits ``(B, N)``; quaternions ``(B, 4)``.
 """
@@ -24,6 +26,7 @@ import torch
 
 from vihope.geometry import quat_multiply, quat_to_matrix
 from vihope.models.config import MAX_BINS, MIN_BINS
+from vihope.models.rotation_fit import fit_rotation
 from vihope.symmetry import Symmetry, discrete_set, unit_axis
 
 __all__ = ["rotation_grid", "grid_spacing", "bins_for_width", "bin_distances", "soft_bin_targets",
@@ -129,10 +132,14 @@ def soft_bin_targets(q_true: torch.Tensor, object_id: torch.Tensor, symmetries: 
     return torch.softmax(-0.5 * (d / grid_spacing(n)) ** 2, dim=1).float()
 
 
-def probabilities_to_quat(p: torch.Tensor, n: int, window: float = 4.0, steps: int = 5) -> torch.Tensor:
+def probabilities_to_quat(p: torch.Tensor, n: int, window: float = 4.0, steps: int = 5, fit: bool = True
+                          ) -> torch.Tensor:
     """``(B, 4)`` unit quaternions (``w >= 0``) of ``(B, N)`` grid probabilities: from the most probable
     rotation, ``steps`` mean shifts, each the probability-weighted mean of the grid rotations within
-    ``window`` spacings of the current estimate (sign-aligned to it). Not differentiable."""
+    ``window`` spacings of the current estimate (sign-aligned to it); then, with ``fit`` (the default
+    since session 33), the maximum-likelihood rotation near it (:func:`vihope.models.rotation_fit.fit_rotation`:
+    the mean shift picks the mode, the fit removes the grid's bias). ``fit=False`` is the decoder of
+    releases 19-21 as first shipped. Not differentiable."""
     grid = rotation_grid(n).to(device=p.device)
     if p.ndim != 2 or p.shape[1] != grid.shape[0]:
         raise ValueError(f"expected (B, {grid.shape[0]}) grid probabilities, got {tuple(p.shape)}")
@@ -144,6 +151,9 @@ def probabilities_to_quat(p: torch.Tensor, n: int, window: float = 4.0, steps: i
         weight = p * (dots.abs() >= reach) * torch.sign(dots)
         mean = weight @ grid
         est = mean / mean.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    if fit:
+        fitted = fit_rotation(p.cpu().numpy(), grid.cpu().numpy(), grid_spacing(n), est.cpu().numpy())
+        return torch.from_numpy(fitted).to(device=p.device)
     return torch.where(est[:, :1] < 0, -est, est)
 
 
