@@ -24,11 +24,15 @@ error a face classifier could take at most.
 ``decode``: the checkpoint's grid probabilities decoded by the mean shift alone and with the rotation
 fit (:mod:`vihope.models.rotation_fit`), per object and paired over trajectories.
 
+``modes``: the two largest modes of the grid probabilities, the better of them per frame (a perfect
+choice), and a learned choice between them fitted on train seeds the heads never saw.
+
     python scripts/probe_rotation.py heads --data data/vihope_default [--latent true] [--hypotheses 2]
     python scripts/probe_rotation.py heads --data data/vihope_default --rotation-bins 4096 --hidden 512,256
     python scripts/probe_rotation.py face --data data/vihope_default [--checkpoint PATH]
     python scripts/probe_rotation.py oracle --data data/vihope_default [--checkpoint PATH]
     python scripts/probe_rotation.py decode --data data/vihope_default [--split test] [--modes 2] [--checkpoint PATH]
+    python scripts/probe_rotation.py modes --data data/vihope_default --train-data data/vihope_extra960
 """
 
 from __future__ import annotations
@@ -249,9 +253,87 @@ def _least_expected_error(p: np.ndarray, bins: int, modes: int, apart: float = 8
     return best
 
 
+def probe_modes(args: argparse.Namespace) -> None:
+    """Whether a learned rule can choose between the two largest modes of the grid probabilities
+    (tried in session 33, not shipped). Both modes decoded as :func:`_least_expected_error`'s; the
+    rule is a cost-weighted logistic regression (weight: the angle the choice is worth) on each
+    mode's log peak, log mass and expected error, their differences and the modes' angle apart,
+    fitted on ``--train-data``'s train split (seeds the heads never saw) and scored on ``--data``'s
+    ``--split``. Also prints the better of the two modes per frame: what a perfect choice would give."""
+    model, mc, _, _ = load_model(args.checkpoint)
+    if mc.rotation_representation != "bins" or mc.head_members < 2:
+        raise SystemExit(f"modes: {args.checkpoint} is not a grid-head ensemble")
+    if args.train_data is None:
+        raise SystemExit("modes: --train-data (a dataset of train seeds the heads never saw) is required")
+
+    def scored(root: str, split: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        ds = VisuoTactileDataset(root, split, compute_targets=False, voxel=mc.voxel)
+        cache = head_feature_cache(model, ds)
+        with torch.no_grad():
+            _, raw = model.heads._member_raw(cache.features, cache.mu, cache.sigma)
+            probs = torch.softmax(raw.double(), dim=-1).mean(dim=0).numpy()
+        modes, desc = _two_modes(probs, mc.rotation_bins)
+        q_true, oid = cache.pose[:, 3:].double().numpy(), cache.object_id.numpy()
+        err = np.stack([angular_sym_errors(q_true, modes[:, j], oid, ds.library.symmetries) for j in (0, 1)], 1)
+        groups = oid * 10**6 + ds.data["traj_seed"].numpy().astype(np.int64)
+        return desc, err, groups, oid, np.array(ds.object_names)
+
+    x_tr, e_tr, _, _, _ = scored(args.train_data, "train")
+    x_va, e_va, groups, oid, names = scored(args.data, args.split)
+    mean, std = x_tr.mean(0), x_tr.std(0) + 1e-6
+    x, y = torch.from_numpy((x_tr - mean) / std).float(), torch.from_numpy((e_tr[:, 1] < e_tr[:, 0]).astype(np.float32))
+    w = torch.from_numpy(np.abs(e_tr[:, 1] - e_tr[:, 0]).astype(np.float32))
+    print(f"{args.split}: first mode {e_va[:, 0].mean():.3f} deg, the better of two {e_va.min(1).mean():.3f} deg")
+    for l2 in (1e-1, 1e-2, 1e-3):
+        lin = torch.nn.Linear(x.shape[1], 1)
+        opt = torch.optim.LBFGS(lin.parameters(), max_iter=200)
+
+        def closure() -> torch.Tensor:
+            opt.zero_grad()
+            loss = (w * torch.nn.functional.binary_cross_entropy_with_logits(lin(x)[:, 0], y, reduction="none")).sum()
+            loss = loss / w.sum() + l2 * (lin.weight ** 2).sum()
+            loss.backward()
+            return loss
+
+        opt.step(closure)
+        with torch.no_grad():
+            switch = lin(torch.from_numpy((x_va - mean) / std).float())[:, 0].numpy() > 0
+        chosen = np.where(switch, e_va[:, 1], e_va[:, 0])
+        d, h, _ = clustered_mean_ci95(chosen - e_va[:, 0], groups)
+        per = ", ".join(f"{names[o]} {(chosen - e_va[:, 0])[oid == o].mean():+.1f}" for o in np.unique(oid))
+        print(f"l2 {l2:g}: {e_va[:, 0].mean():.3f} -> {chosen.mean():.3f} deg (paired {d:+.3f} +- {h:.3f}), "
+              f"switched {switch.mean():.1%}; {per}")
+
+
+def _two_modes(p: np.ndarray, bins: int, apart: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
+    """``(B, 2, 4)`` the two largest modes of ``(B, N)`` probabilities (the second more than ``apart``
+    spacings from the first; where there is none, the first again), decoded as
+    :func:`_least_expected_error`'s, and ``(B, 10)`` descriptors: per mode log peak, log mass, expected
+    angle under ``p``; their differences; the angle between the modes."""
+    grid, spacing = rotation_grid(bins).numpy(), grid_spacing(bins)
+    reach = np.cos(0.5 * apart * spacing)
+    modes, per = np.empty((len(p), 2, 4)), np.empty((len(p), 2, 3))
+    for b in range(len(p)):
+        left = p[b].copy()
+        for j in range(2):
+            peak = int(left.argmax())
+            if not left[peak] > 0:                     # one mode only: the second is the first
+                modes[b, j], per[b, j] = modes[b, 0], per[b, 0]
+                continue
+            region = np.abs(grid @ grid[peak]) >= reach
+            start = probabilities_to_quat(torch.from_numpy(np.where(region, p[b], 0.0)[None]), bins, fit=False).numpy()
+            modes[b, j] = fit_rotation(p[b:b + 1], grid, spacing, start)[0]
+            per[b, j] = (np.log(left[peak] + 1e-12), np.log(p[b][region].sum() + 1e-12),
+                         float(p[b] @ (2.0 * np.arccos(np.minimum(np.abs(grid @ modes[b, j]), 1.0)))))
+            left[region] = 0.0
+    apart_rad = 2.0 * np.arccos(np.minimum(np.abs((modes[:, 0] * modes[:, 1]).sum(1)), 1.0))
+    return modes, np.concatenate([per[:, 0], per[:, 1], per[:, 1] - per[:, 0], apart_rad[:, None]], 1)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("probe", choices=("heads", "face", "oracle", "decode"))
+    p.add_argument("probe", choices=("heads", "face", "oracle", "decode", "modes"))
+    p.add_argument("--train-data", default=None, help="modes: a dataset whose train split the heads never saw")
     p.add_argument("--split", default="val", help="decode: the split to score (default val)")
     p.add_argument("--modes", type=int, default=0,
                    help="decode: also the least-expected-error choice among this many modes (tried, not shipped)")
@@ -273,7 +355,8 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    {"heads": probe_heads, "face": probe_face, "oracle": probe_oracle, "decode": probe_decode}[args.probe](args)
+    {"heads": probe_heads, "face": probe_face, "oracle": probe_oracle, "decode": probe_decode,
+     "modes": probe_modes}[args.probe](args)
 
 
 if __name__ == "__main__":
