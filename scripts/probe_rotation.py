@@ -258,7 +258,7 @@ def probe_modes(args: argparse.Namespace) -> None:
     (tried in session 33, not shipped). Both modes decoded as :func:`_least_expected_error`'s; the
     rule is a cost-weighted logistic regression (weight: the angle the choice is worth) on each
     mode's log peak, log mass and expected error, their differences and the modes' angle apart,
-    fitted on ``--train-data``'s train split (seeds the heads never saw) and scored on ``--data``'s
+    fitted on ``--train-data``'s train splits (comma-separated; seeds the heads never saw) and scored on ``--data``'s
     ``--split``. Also prints the better of the two modes per frame: what a perfect choice would give."""
     model, mc, _, _ = load_model(args.checkpoint)
     if mc.rotation_representation != "bins" or mc.head_members < 2:
@@ -278,7 +278,8 @@ def probe_modes(args: argparse.Namespace) -> None:
         groups = oid * 10**6 + ds.data["traj_seed"].numpy().astype(np.int64)
         return desc, err, groups, oid, np.array(ds.object_names)
 
-    x_tr, e_tr, _, _, _ = scored(args.train_data, "train")
+    fitted = [scored(root, "train") for root in args.train_data.split(",")]
+    x_tr, e_tr = np.concatenate([f[0] for f in fitted]), np.concatenate([f[1] for f in fitted])
     x_va, e_va, groups, oid, names = scored(args.data, args.split)
     mean, std = x_tr.mean(0), x_tr.std(0) + 1e-6
     x, y = torch.from_numpy((x_tr - mean) / std).float(), torch.from_numpy((e_tr[:, 1] < e_tr[:, 0]).astype(np.float32))
@@ -333,7 +334,7 @@ def _two_modes(p: np.ndarray, bins: int, apart: float = 8.0) -> tuple[np.ndarray
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("probe", choices=("heads", "face", "oracle", "decode", "modes"))
-    p.add_argument("--train-data", default=None, help="modes: a dataset whose train split the heads never saw")
+    p.add_argument("--train-data", default=None, help="modes: datasets (comma-separated) whose train splits the heads never saw")
     p.add_argument("--split", default="val", help="decode: the split to score (default val)")
     p.add_argument("--modes", type=int, default=0,
                    help="decode: also the least-expected-error choice among this many modes (tried, not shipped)")
