@@ -276,6 +276,8 @@ def probe_modes(args: argparse.Namespace) -> None:
         q_true, oid = cache.pose[:, 3:].double().numpy(), cache.object_id.numpy()
         err = np.stack([angular_sym_errors(q_true, modes[:, j], oid, ds.library.symmetries) for j in (0, 1)], 1)
         groups = oid * 10**6 + ds.data["traj_seed"].numpy().astype(np.int64)
+        if args.chooser == "mlp":
+            desc = np.concatenate([desc, cache.features.double().numpy()], 1)
         return desc, err, groups, oid, np.array(ds.object_names)
 
     fitted = [scored(root, "train") for root in args.train_data.split(",")]
@@ -285,18 +287,28 @@ def probe_modes(args: argparse.Namespace) -> None:
     x, y = torch.from_numpy((x_tr - mean) / std).float(), torch.from_numpy((e_tr[:, 1] < e_tr[:, 0]).astype(np.float32))
     w = torch.from_numpy(np.abs(e_tr[:, 1] - e_tr[:, 0]).astype(np.float32))
     print(f"{args.split}: first mode {e_va[:, 0].mean():.3f} deg, the better of two {e_va.min(1).mean():.3f} deg")
-    for l2 in (1e-1, 1e-2, 1e-3):
-        lin = torch.nn.Linear(x.shape[1], 1)
-        opt = torch.optim.LBFGS(lin.parameters(), max_iter=200)
+    for l2 in ((1e-3,) if args.chooser == "mlp" else (1e-1, 1e-2, 1e-3)):
+        if args.chooser == "mlp":        # 900 inputs -> 64 -> 1, Adam, weight decay l2, 400 full-batch steps
+            torch.manual_seed(0)
+            lin = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 64), torch.nn.ReLU(), torch.nn.Linear(64, 1))
+            adam = torch.optim.Adam(lin.parameters(), lr=1e-3, weight_decay=l2)
+            for _ in range(400):
+                adam.zero_grad()
+                loss = (w * torch.nn.functional.binary_cross_entropy_with_logits(lin(x)[:, 0], y, reduction="none")).sum()
+                (loss / w.sum()).backward()
+                adam.step()
+        else:
+            lin = torch.nn.Linear(x.shape[1], 1)
+            opt = torch.optim.LBFGS(lin.parameters(), max_iter=200)
 
-        def closure() -> torch.Tensor:
-            opt.zero_grad()
-            loss = (w * torch.nn.functional.binary_cross_entropy_with_logits(lin(x)[:, 0], y, reduction="none")).sum()
-            loss = loss / w.sum() + l2 * (lin.weight ** 2).sum()
-            loss.backward()
-            return loss
+            def closure() -> torch.Tensor:
+                opt.zero_grad()
+                loss = (w * torch.nn.functional.binary_cross_entropy_with_logits(lin(x)[:, 0], y, reduction="none")).sum()
+                loss = loss / w.sum() + l2 * (lin.weight ** 2).sum()
+                loss.backward()
+                return loss
 
-        opt.step(closure)
+            opt.step(closure)
         with torch.no_grad():
             switch = lin(torch.from_numpy((x_va - mean) / std).float())[:, 0].numpy() > 0
         chosen = np.where(switch, e_va[:, 1], e_va[:, 0])
@@ -334,6 +346,9 @@ def _two_modes(p: np.ndarray, bins: int, apart: float = 8.0) -> tuple[np.ndarray
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("probe", choices=("heads", "face", "oracle", "decode", "modes"))
+    p.add_argument("--chooser", choices=("linear", "mlp"), default="linear",
+                   help="modes: a logistic regression on the modes' descriptors (three regularisations), or an MLP "
+                        "that also reads the heads' input features")
     p.add_argument("--train-data", default=None, help="modes: datasets (comma-separated) whose train splits the heads never saw")
     p.add_argument("--split", default="val", help="decode: the split to score (default val)")
     p.add_argument("--modes", type=int, default=0,

@@ -55,6 +55,9 @@ def test_modes_fits_a_choice_on_held_out_data_and_the_probes_refuse_what_they_ca
                                                   done.stdout).groups())
     assert better <= first + 1e-9                              # a perfect choice is never worse than the first mode
     assert len(re.findall(r"^l2 ", done.stdout, flags=re.M)) == 3
+    mlp = _probe("modes", "--chooser", "mlp", "--data", str(synthetic_root), "--split", "val", "--checkpoint",
+                 str(grid_ensemble[0]), "--train-data", str(synthetic_root))
+    assert mlp.returncode == 0 and len(re.findall(r"^l2 ", mlp.stdout, flags=re.M)) == 1, mlp.stderr[-2000:]
     # a one-head model has no ensemble probabilities to choose between; modes needs held-out data
     single = _probe("modes", "--data", str(synthetic_root), "--checkpoint", str(grid_ensemble[1]),
                     "--train-data", str(synthetic_root))
