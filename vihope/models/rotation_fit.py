@@ -17,7 +17,8 @@ grid (``r = softmax(-|v|^2 / 2 sigma^2)``, the grid's own bias), and where the t
 agree; each iteration takes the Newton step ``sigma^2 Cov_r^-1 (m - u)`` there and rescales
 ``sigma^2`` by the ratio of the moments.
 
-Release 21 on the whole validation split (``runs``: 1,672 frames): Angular-S 9.92 -> 9.30 deg, median
+Release 21 on the whole validation split (1,672 frames; ``python scripts/probe_rotation.py decode
+--data data/vihope_default``): Angular-S 9.92 -> 9.30 deg, median
 3.63 -> 2.84 deg, with the mean shift of :func:`~vihope.models.rotation_bins.probabilities_to_quat`
 as the start (it picks the mode; the fit stays on it). README, "Estimator on the test split".
 """
