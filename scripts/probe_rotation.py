@@ -49,8 +49,8 @@ from vihope.geometry import quat_multiply
 from vihope.metrics import angular_error_deg, clustered_mean_ci95
 from vihope.models.inputs import partial_cloud
 from vihope.models.pose_heads import PoseHeads
-from vihope.models.rotation_bins import grid_spacing, probabilities_to_quat, rotation_grid
-from vihope.models.rotation_fit import fit_rotation
+from vihope.models.rotation_bins import probabilities_to_quat
+from vihope.models.rotation_modes import top_modes
 from vihope.models.surface_features import surface_feature
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.train.config import preset, stage_lr
@@ -231,16 +231,16 @@ def probe_decode(args: argparse.Namespace) -> None:
 
 
 def _least_expected_error(p: np.ndarray, bins: int, modes: int) -> np.ndarray:
-    """``(B, 4)``: of :func:`_top_modes`' ``modes`` largest modes, the one whose expected angle to the
+    """``(B, 4)``: of :func:`~vihope.models.rotation_modes.top_modes`' ``modes`` largest modes, the one whose expected angle to the
     grid under ``p`` is least."""
-    found, per, valid = _top_modes(p, bins, modes)
+    found, per, valid = top_modes(p, bins, modes)
     expected = np.where(valid, per[:, :, 2], np.inf)
     return found[np.arange(len(p)), expected.argmin(axis=1)]
 
 
 def probe_modes(args: argparse.Namespace) -> None:
     """Whether a learned rule can choose between the two largest modes of the grid probabilities
-    (tried in session 33, not shipped). Both modes from :func:`_top_modes`; the
+    (tried in session 33, not shipped). Both modes from :func:`~vihope.models.rotation_modes.top_modes`; the
     rule is a cost-weighted logistic regression (weight: the angle the choice is worth) on each
     mode's log peak, log mass and expected error, their differences and the modes' angle apart,
     fitted on ``--train-data``'s train splits (comma-separated; seeds the heads never saw) and scored on ``--data``'s
@@ -303,37 +303,10 @@ def probe_modes(args: argparse.Namespace) -> None:
               f"switched {switch.mean():.1%}; {per}")
 
 
-def _top_modes(p: np.ndarray, bins: int, count: int, apart: float = 8.0
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The ``count`` largest modes of ``(B, N)`` grid probabilities, each more than ``apart`` spacings
-    from the larger ones and decoded (mean shift on its neighbourhood, then the fit): ``(B, count, 4)``
-    rotations, ``(B, count, 3)`` per mode log peak, log mass and expected angle under ``p``, and
-    ``(B, count)`` whether the mode exists (a missing one repeats the first's values)."""
-    grid, spacing = rotation_grid(bins).numpy(), grid_spacing(bins)
-    reach = np.cos(0.5 * apart * spacing)
-    modes, per = np.empty((len(p), count, 4)), np.empty((len(p), count, 3))
-    valid = np.zeros((len(p), count), bool)
-    for b in range(len(p)):
-        left = p[b].copy()
-        for j in range(count):
-            peak = int(left.argmax())
-            if not left[peak] > 0:
-                modes[b, j], per[b, j] = modes[b, 0], per[b, 0]
-                continue
-            region = np.abs(grid @ grid[peak]) >= reach
-            start = probabilities_to_quat(torch.from_numpy(np.where(region, p[b], 0.0)[None]), bins, fit=False).numpy()
-            modes[b, j] = fit_rotation(p[b:b + 1], grid, spacing, start)[0]
-            per[b, j] = (np.log(left[peak] + 1e-12), np.log(p[b][region].sum() + 1e-12),
-                         float(p[b] @ (2.0 * np.arccos(np.minimum(np.abs(grid @ modes[b, j]), 1.0)))))
-            valid[b, j] = True
-            left[region] = 0.0
-    return modes, per, valid
-
-
 def _two_modes(p: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(B, 2, 4)`` :func:`_top_modes`' two largest modes and ``(B, 10)`` descriptors: per mode log
+    """``(B, 2, 4)`` :func:`~vihope.models.rotation_modes.top_modes`' two largest modes and ``(B, 10)`` descriptors: per mode log
     peak, log mass, expected angle; their differences; the angle between the modes."""
-    modes, per, _ = _top_modes(p, bins, 2)
+    modes, per, _ = top_modes(p, bins, 2)
     apart_rad = 2.0 * np.arccos(np.minimum(np.abs((modes[:, 0] * modes[:, 1]).sum(1)), 1.0))
     return modes, np.concatenate([per[:, 0], per[:, 1], per[:, 1] - per[:, 0], apart_rad[:, None]], 1)
 

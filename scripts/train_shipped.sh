@@ -129,6 +129,14 @@ done
 [ -f data/vihope_x8/manifest.json ] || vihope-data merge --out data/vihope_x8 "$DATA" data/vihope_extra{120,240,360,480,600,720,840}
 REFIT_DATA=data/vihope_x8 refit_seeds $R/vihope_r17_e2e_x2 $R/vihope_r21_x8_bins "0 1 2 3" "${grid_heads[@]}"
 vihope-ensemble --out assets/checkpoints/vihope_default.pt $R/vihope_r21_x8_bins_s{0,1,2,3}/model.pt
+# release 22 (session 34): release 21's file with a rotation-mode chooser (vihope/models/mode_chooser.py), fitted on
+# eight train-only batches of seeds the heads never saw (960-1919 but 1200-1319, kept to check it); heads unchanged
+for extra in 960 1080 1320 1440 1560 1680 1800 1920; do
+  vihope-data generate --out data/vihope_extra$extra --workers 2 --seed $extra --splits train
+done
+cp assets/checkpoints/vihope_default.pt $R/vihope_r21.pt
+vihope-chooser fit --checkpoint $R/vihope_r21.pt --out assets/checkpoints/vihope_default.pt --epochs 20 --seed 0 \
+             --data data/vihope_extra960,data/vihope_extra1080,data/vihope_extra1320,data/vihope_extra1440,data/vihope_extra1560,data/vihope_extra1680,data/vihope_extra1800,data/vihope_extra1920
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {

@@ -28,3 +28,16 @@ def synthetic_root(tmp_path_factory):
 
     return make_synthetic_dataset(tmp_path_factory.mktemp("syn"), {"train": 3, "val": 1, "test": 1},
                                   frames_per_trajectory=4)
+
+
+@pytest.fixture(scope="session")
+def tiny_grid_checkpoint(synthetic_root, tmp_path_factory):
+    """A tiny grid-head ViHOPE (256 rotations) trained for one epoch on the synthetic data: its
+    ``model.pt``. Read-only (shared by the probe and mode-chooser tests)."""
+    from vihope.cli.train import main as train_main
+
+    out = tmp_path_factory.mktemp("grid")
+    assert train_main(["--data", str(synthetic_root), "--preset", "tiny", "--ae-epochs", "0", "--gan-epochs", "0",
+                       "--pose-epochs", "1", "--e2e-epochs", "0", "--samples-per-epoch", "16", "--no-progress",
+                       "--out", str(out / "r"), "--rotation-bins", "256", "--head-hidden", "64,32"]) == 0
+    return out / "r" / "model.pt"

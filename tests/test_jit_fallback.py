@@ -8,7 +8,8 @@ import numpy as np
 
 # Run twice: in a child process where ``import numba`` fails, and here. It prints the estimates and a
 # crop as JSON. The model reads both compiled features (surface orientation, colour grid); the grid
-# decoder's rotation fit (vihope.models.rotation_fit) runs on random grid probabilities.
+# decoder's rotation fit (vihope.models.rotation_fit) and the mode chooser's mode loop
+# (vihope.models.rotation_modes) run on random grid probabilities.
 ESTIMATE = """
 import json, sys
 import numpy as np
@@ -33,9 +34,11 @@ import torch
 from vihope.models.rotation_bins import probabilities_to_quat
 probs = torch.softmax(torch.from_numpy(np.random.default_rng(3).normal(size=(3, 1027)) * 4.0), dim=1)
 fitted = probabilities_to_quat(probs, 1024)                 # the grid decoder's compiled rotation fit
+from vihope.models.rotation_modes import top_modes
+modes, descriptors, _ = top_modes(probs.numpy(), 1024, 3)   # the mode chooser's compiled mode loop
 print(json.dumps({"numba": jit.AVAILABLE, "position": [o.position.tolist() for o in outs],
                   "quaternion": [o.quaternion.tolist() for o in outs], "crop": crop.tolist(),
-                  "fitted": fitted.tolist()}))
+                  "fitted": fitted.tolist(), "modes": modes.tolist(), "descriptors": descriptors.tolist()}))
 """
 
 
@@ -53,3 +56,5 @@ def test_estimates_without_numba_match_the_compiled_ones():
     np.testing.assert_allclose(plain["quaternion"], compiled["quaternion"], atol=1e-5)
     assert plain["crop"] == compiled["crop"]                       # the resample's rounding, exactly
     np.testing.assert_allclose(plain["fitted"], compiled["fitted"], atol=1e-9)
+    np.testing.assert_allclose(plain["modes"], compiled["modes"], atol=1e-9)
+    np.testing.assert_allclose(plain["descriptors"], compiled["descriptors"], atol=1e-9)

@@ -14,17 +14,11 @@ SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "probe_rotation.py"
 
 
 @pytest.fixture(scope="module")
-def grid_ensemble(synthetic_root, tmp_path_factory):
+def grid_ensemble(tiny_grid_checkpoint, tmp_path_factory):
     """A two-member ensemble of tiny grid heads (256 rotations) trained for one epoch on the synthetic data."""
-    from vihope.cli.train import main as train_main
-
-    out = tmp_path_factory.mktemp("grid")
-    assert train_main(["--data", str(synthetic_root), "--preset", "tiny", "--ae-epochs", "0", "--gan-epochs", "0",
-                       "--pose-epochs", "1", "--e2e-epochs", "0", "--samples-per-epoch", "16", "--no-progress",
-                       "--out", str(out / "r"), "--rotation-bins", "256", "--head-hidden", "64,32"]) == 0
-    path = out / "ensemble.pt"
-    save_checkpoint(path, merge_head_members([out / "r" / "model.pt"] * 2))
-    return path, out / "r" / "model.pt"
+    path = tmp_path_factory.mktemp("grid_ensemble") / "ensemble.pt"
+    save_checkpoint(path, merge_head_members([tiny_grid_checkpoint] * 2))
+    return path, tiny_grid_checkpoint
 
 
 def _probe(*args: str) -> subprocess.CompletedProcess:

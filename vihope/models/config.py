@@ -85,6 +85,11 @@ class ModelConfig:
         surface_grid: the depth cloud's surface orientation in ViHOPE's pose-head input (-1 = off,
             the paper's heads; 0 = normal histogram and moments; G > 0 = also each cell's mean normal
             on a G^3 grid; see :mod:`vihope.models.surface_features`, not in the paper).
+        mode_chooser: cells per axis of the object-frame colour grid of a learned choice among the
+            grid heads' largest rotation modes (0 = off: the first mode; needs "bins"; see
+            :mod:`vihope.models.mode_chooser`, not in the paper).
+        mode_chooser_candidates: modes the chooser considers (2..8).
+        mode_chooser_extent: half side (m) of the chooser's object-frame grid (0.01..1).
         point_feature_dim: per-point feature width of the point baselines.
         point_samples: points of the partial cloud the point baselines embed (evenly spaced over
             the valid points, so inference is deterministic).
@@ -114,6 +119,9 @@ class ModelConfig:
     head_inlier_deg: float = 90.0
     color_grid: int = 0
     surface_grid: int = -1
+    mode_chooser: int = 0
+    mode_chooser_candidates: int = 3
+    mode_chooser_extent: float = 0.12
     point_feature_dim: int = 128
     point_samples: int = 256
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
@@ -164,6 +172,17 @@ class ModelConfig:
         if self.surface_grid >= 0 and (self.kind != "vihope" or self.no_point_cloud):
             raise ValueError("ModelConfig.surface_grid reads the depth points' normals for ViHOPE's pose heads; it needs "
                              f"kind 'vihope' with depth points, got kind {self.kind!r}, no_point_cloud={self.no_point_cloud}")
+        _positive_int("mode_chooser", self.mode_chooser, 0, MAX_COLOR_GRID)
+        _positive_int("mode_chooser_candidates", self.mode_chooser_candidates, 2, 8)
+        if isinstance(self.mode_chooser_extent, bool) or not isinstance(self.mode_chooser_extent, (int, float)) \
+                or not 0.01 <= float(self.mode_chooser_extent) <= 1.0:
+            raise ValueError(f"ModelConfig.mode_chooser_extent must be a number of metres in [0.01, 1], "
+                             f"got {self.mode_chooser_extent!r}")
+        if self.mode_chooser and (self.kind != "vihope" or self.rotation_representation != "bins" or self.no_point_cloud):
+            raise ValueError("ModelConfig.mode_chooser chooses among a rotation grid's modes from the coloured depth "
+                             f"points: it needs kind 'vihope', rotation_representation 'bins' and depth points, got kind "
+                             f"{self.kind!r}, rotation_representation {self.rotation_representation!r}, "
+                             f"no_point_cloud={self.no_point_cloud}")
         _positive_int("latent_dim", self.latent_dim)
         _positive_int("image_feature_dim", self.image_feature_dim)
         _positive_int("gan_hidden", self.gan_hidden)

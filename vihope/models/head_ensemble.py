@@ -190,18 +190,28 @@ class PoseHeadEnsemble(nn.Module):
     def outputs(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """``(position (B, 3), quaternions (B, 1, 4), None)``, as :meth:`PoseHeads.outputs` with one hypothesis."""
-        positions, rotations = self._member_raw(features, mu, sigma)
         if self.representation == "bins":     # the members' grid probabilities averaged, then decoded
-            probs = torch.softmax(rotations.double(), dim=-1).mean(dim=0)
-            return positions.mean(dim=0), probabilities_to_quat(probs, self.bins).to(rotations.dtype)[:, None], None
+            position, probs = self.rotation_probabilities(features, mu, sigma)
+            return position, probabilities_to_quat(probs, self.bins).to(position.dtype)[:, None], None
+        positions, rotations = self._member_raw(features, mu, sigma)
         k, b, width = rotations.shape
         raw = _float64_numpy(rotations).transpose(1, 0, 2)                                   # (B, K, w)
         # the vote on B x K rows, in NumPy as robust_mean_rotation; 6-D outputs converted there too
         quats = _quats_from_6d(raw.reshape(-1, 6)).reshape(b, k, 4) if width == 6 else raw
         return positions.mean(dim=0), _voted_like(quats, self.inlier_deg, rotations)[:, None], None
 
-    def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False
-                ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
+    def rotation_probabilities(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+                               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Grid members only: ``(position (B, 3) m, the members' mean grid probabilities (B, N) float64)``."""
+        if self.representation != "bins":
+            raise ValueError(f"rotation_probabilities needs grid ('bins') members, got {self.representation!r}")
+        positions, rotations = self._member_raw(features, mu, sigma)
+        return positions.mean(dim=0), torch.softmax(rotations.double(), dim=-1).mean(dim=0)
+
+    def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False,
+                probabilities: bool = False) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
+        if probabilities:                  # grid members: (position, mean grid probabilities)
+            return self.rotation_probabilities(features, mu, sigma)
         position, quats, _ = self.outputs(features, mu, sigma)
         out = {"position": position, "quaternion": quats[:, 0]}
         return out if all_hypotheses else (position, quats[:, 0])

@@ -193,10 +193,20 @@ class PoseHeads(nn.Module):
         position, out = self._raw(features, mu, sigma)
         return (position, *self._rotations(out))
 
-    def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False
-                ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
+    def rotation_probabilities(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+                               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Grid heads only: ``(position (B, 3) m, grid probabilities (B, N) float64)``."""
+        if self.representation != "bins":
+            raise ValueError(f"rotation_probabilities needs grid ('bins') heads, got {self.representation!r}")
+        position, raw = self._raw(features, mu, sigma)
+        return position, torch.softmax(raw.double(), dim=-1)
+
+    def forward(self, features: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, all_hypotheses: bool = False,
+                probabilities: bool = False) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
         """``(position, quaternion)`` of the best-scored hypothesis, or with ``all_hypotheses`` the
-        dict of :func:`head_outputs`."""
+        dict of :func:`head_outputs`; with ``probabilities`` (grid heads), :meth:`rotation_probabilities`."""
+        if probabilities:
+            return self.rotation_probabilities(features, mu, sigma)
         position, raw = self._raw(features, mu, sigma)
         quats, scores = self._rotations(raw)
         if self.representation == "bins":

@@ -7,6 +7,8 @@ colour layout of :mod:`vihope.models.color_grid` after them when ``ModelConfig.c
 With ``ModelConfig.surface_grid >= 0`` the surface orientation of
 :mod:`vihope.models.surface_features` follows ``sigma^p``: like ``mu^p, sigma^p`` it has no weights
 and is z-scored, unfloored, as one of the heads' metric columns (:attr:`ViHOPENet.head_geometry_columns`).
+With ``ModelConfig.mode_chooser > 0`` the rotation in eval mode is the grid mode that
+:mod:`vihope.models.mode_chooser` picks from the coloured depth points (in training, the heads' own).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import torch
 from torch import nn
 
 from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
-from vihope.models.color_grid import color_grid_dim, color_grid_feature
+from vihope.models.color_grid import color_grid_dim, color_grid_feature, point_colors
 from vihope.models.concurrency import run_on
 from vihope.models.config import ModelConfig
 from vihope.models.gan import LatentDiscriminator, LatentGenerator
@@ -26,6 +28,7 @@ from vihope.models.inputs import image_tensor, partial_cloud
 from vihope.models.rotation import rotation_6d_to_matrix
 from vihope.models.surface_features import surface_feature, surface_feature_dim
 from vihope.models.head_ensemble import build_pose_heads
+from vihope.models.mode_chooser import ModeChooser
 from vihope.models.pose_heads import head_outputs, mlp
 
 __all__ = ["ViHOPENet"]
@@ -37,7 +40,9 @@ class ViHOPENet(nn.Module):
     Output keys of :meth:`forward`: ``position (B,3)`` m, ``quaternion (B,4)`` unit wxyz,
     ``quaternions (B,M,4)`` and ``rotation_scores (B,M)`` (with M > 1 rotation hypotheses),
     ``voxel_logits (B,R,R,R)`` (when ``decode``), ``latent (B,L)`` = l̂^c, ``latent_partial (B,L)``,
-    ``image_feature (B,F)``, ``mu (B,3)``, ``sigma (B,)``, ``usable (B,)`` bool.
+    ``image_feature (B,F)``, ``mu (B,3)``, ``sigma (B,)``, ``usable (B,)`` bool; with a mode chooser in
+    eval mode also ``rotation_mode (B,)`` (the chosen mode's index, 0 = the heads' first) and the
+    chooser's inputs ``visible_points (B,Nd,3)``, ``visible (B,Nd)``, ``visible_colors (B,Nd,3)``.
     """
 
     def __init__(self, config: ModelConfig) -> None:
@@ -58,6 +63,8 @@ class ViHOPENet(nn.Module):
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
         self.heads = build_pose_heads(2 * lat + f_dim + 4 + surface_feature_dim(config.surface_grid)
                                       + color_grid_dim(config.color_grid), config)
+        self.mode_chooser = ModeChooser(config.mode_chooser, config.mode_chooser_candidates,
+                                        config.mode_chooser_extent) if config.mode_chooser else None
 
     def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""
@@ -84,6 +91,10 @@ class ViHOPENet(nn.Module):
             extra["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid, image)
         if cfg.surface_grid >= 0:
             extra["surface"] = surface_feature(batch, cloud, cfg.surface_grid)
+        if cfg.mode_chooser and not self.training:
+            points, visible, _ = cloud.visible_depth()
+            extra.update(visible_points=points, visible=visible,
+                         visible_colors=point_colors(points, image, batch["K"], batch["crop_box"]))
         return {"latent_partial": latent_partial.result(), "image_feature": image_feature, "mu": cloud.mu,
                 "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp, **extra}
 
@@ -122,6 +133,16 @@ class ViHOPENet(nn.Module):
         """:func:`head_outputs` of the pose heads on :meth:`head_features` (every hypothesis, for the losses)."""
         return head_outputs(self.heads, self.head_features(latent, enc), enc["mu"], enc["sigma"])
 
+    def chosen_pose(self, latent: torch.Tensor, enc: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The heads' position and the rotation mode the chooser picks: ``position (B, 3)``,
+        ``quaternion (B, 4)``, ``rotation_mode (B,)`` (needs a mode chooser and :meth:`encode_inputs` in eval mode)."""
+        if self.mode_chooser is None or "visible_points" not in enc:
+            raise ValueError("chosen_pose needs ModelConfig.mode_chooser > 0 and encode_inputs run in eval mode")
+        position, probs = self.heads(self.head_features(latent, enc), enc["mu"], enc["sigma"], probabilities=True)
+        quaternion, chosen = self.mode_chooser(probs, self.config.rotation_bins, position, enc["visible_points"],
+                                               enc["visible"], enc["visible_colors"])
+        return {"position": position, "quaternion": quaternion, "rotation_mode": chosen}
+
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = True, executor: Executor | None = None
                 ) -> dict[str, torch.Tensor]:
         """The outputs of the class docstring. ``executor`` (inference): E_AE and D_AE run on its
@@ -130,7 +151,8 @@ class ViHOPENet(nn.Module):
         enc = self.encode_inputs(batch, executor)
         latent = self.complete(enc["latent_partial"], enc["image_feature"])
         voxels = run_on(executor, self.decoder, latent) if decode else None
-        out = {**enc, "latent": latent, **self.pose_outputs(latent, enc)}
+        chosen = self.mode_chooser is not None and not self.training
+        out = {**enc, "latent": latent, **(self.chosen_pose(latent, enc) if chosen else self.pose_outputs(latent, enc))}
         if voxels is not None:
             out["voxel_logits"] = voxels.result()
         return out

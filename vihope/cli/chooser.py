@@ -1,0 +1,116 @@
+"""``vihope-chooser fit``: train a rotation-mode chooser (:mod:`vihope.models.mode_chooser`) on a grid-head checkpoint.
+
+Example (release 22's chooser, README "Choosing the rotation mode")::
+
+    vihope-chooser fit --checkpoint runs/r21.pt --out runs/r22.pt \\
+        --data data/vihope_extra960,data/vihope_extra1080 --eval data/vihope_extra1200:train,data/vihope_default:val
+
+``--data``: datasets whose ``--split`` (default train) the heads never saw; ``--eval``: ``root:split``
+pairs scored after training (first mode against the chosen one, paired over trajectories, per object).
+The written checkpoint is the input's with the chooser added (``ModelConfig.mode_chooser``); its
+metadata records the command, the data and the scores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+import torch
+
+from vihope.checkpoint import load_model, load_model_payload, resolve_checkpoint, save_checkpoint
+from vihope.data.dataset import VisuoTactileDataset
+from vihope.metrics import clustered_mean_ci95
+from vihope.models.config import MAX_COLOR_GRID
+from vihope.train.chooser_fit import ChooserInputs, chooser_inputs, chosen_errors, fit_mode_chooser, with_mode_chooser
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``vihope-chooser``."""
+    p = argparse.ArgumentParser(prog="vihope-chooser", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    f = sub.add_parser("fit", help="train a chooser and write the checkpoint with it")
+    f.add_argument("--checkpoint", default=None, help="grid-head ViHOPE checkpoint (default: the shipped one)")
+    f.add_argument("--data", required=True, help="dataset folders, comma-separated, of frames the heads never saw")
+    f.add_argument("--split", default="train", help="the split of each --data folder (default train)")
+    f.add_argument("--eval", default="", help="root:split pairs, comma-separated, scored after training")
+    f.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
+    f.add_argument("--cells", type=int, default=8, help=f"object-frame colour grid cells per axis (1-{MAX_COLOR_GRID})")
+    f.add_argument("--candidates", type=int, default=3, help="modes to choose among (2-8)")
+    f.add_argument("--extent", type=float, default=0.12, help="half side (m) of the object-frame grid")
+    f.add_argument("--epochs", type=int, default=20)
+    f.add_argument("--batch-size", type=int, default=256)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--threads", type=int, default=2, help="torch threads (a process-wide setting)")
+    return p
+
+
+def _inputs(model: torch.nn.Module, spec: tuple[str, str], args: argparse.Namespace) -> ChooserInputs:
+    root, split = spec
+    ds = VisuoTactileDataset(root, split, compute_targets=False, voxel=model.config.voxel)
+    return chooser_inputs(model, ds, args.candidates, args.cells, args.extent, progress=True)
+
+
+def _pairs(text: str) -> list[tuple[str, str]]:
+    pairs = []
+    for item in filter(None, text.split(",")):
+        root, sep, split = item.rpartition(":")
+        if not sep or not root or not split:
+            raise ValueError(f"--eval entries are root:split (e.g. data/vihope_default:val), got {item!r}")
+        pairs.append((root, split))
+    return pairs
+
+
+def _score(name: str, chooser, inputs: ChooserInputs, names: list[str]) -> dict:
+    chosen, index = chosen_errors(chooser, inputs)
+    first = inputs.errors[:, 0].double().numpy()
+    groups = inputs.object_id.astype(np.int64) * 10**6 + inputs.traj_seed
+    diff, half, n = clustered_mean_ci95(chosen - first, groups)
+    per = {(names[o] if o < len(names) else str(o)): [float(first[inputs.object_id == o].mean()), float(chosen[inputs.object_id == o].mean())]
+           for o in np.unique(inputs.object_id)}
+    print(f"{name} ({len(first)} frames, {n} trajectories): Angular-S first mode {first.mean():.3f} deg, chosen "
+          f"{chosen.mean():.3f} (paired {diff:+.3f} +- {half:.3f}, 95% over trajectories), best of "
+          f"{inputs.errors.shape[1]} {inputs.errors.min(dim=1).values.double().mean():.3f}; another mode chosen in "
+          f"{np.mean(index > 0):.1%}")
+    print("  " + ", ".join(f"{k} {a:.1f} -> {b:.1f}" for k, (a, b) in per.items()))
+    return {"frames": len(first), "trajectories": n, "first_deg": float(first.mean()), "chosen_deg": float(chosen.mean()),
+            "paired_deg": float(diff), "paired_ci95_deg": float(half), "per_object": per}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    command = " ".join(["vihope-chooser", *(argv if argv is not None else sys.argv[1:])])
+    try:
+        torch.set_num_threads(args.threads)
+        path = resolve_checkpoint(args.checkpoint)
+        model, _, _, meta = load_model(path)
+        evals = _pairs(args.eval)
+        roots = [r for r in args.data.split(",") if r]
+        if not roots:
+            raise ValueError("--data names no dataset folder")
+        t0 = time.perf_counter()
+        train = ChooserInputs.concat([_inputs(model, (r, args.split), args) for r in roots])
+        chooser, history = fit_mode_chooser(train, args.cells, args.candidates, args.extent, args.epochs,
+                                            batch_size=args.batch_size, seed=args.seed, progress=True)
+        seconds = time.perf_counter() - t0
+        del train
+        names = list(meta.get("object_names", []))
+        scores = {f"{r}:{s}": _score(f"{r}:{s}", chooser, _inputs(model, (r, s), args), names) for r, s in evals}
+        payload = with_mode_chooser(load_model_payload(path), chooser, {
+            "command": command, "checkpoint": str(path), "data": roots, "split": args.split, "epochs": args.epochs,
+            "seed": args.seed, "seconds": round(seconds, 1), "history": history, "scores": scores})
+    except (ValueError, FileNotFoundError) as e:
+        print(f"vihope-chooser: {e}", file=sys.stderr)
+        return 2
+    save_checkpoint(args.out, payload)
+    print(f"wrote {args.out}: {args.candidates}-mode chooser, {args.cells}^3 cells, trained in {seconds:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

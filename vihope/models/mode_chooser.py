@@ -1,0 +1,124 @@
+"""A learned choice among the grid heads' largest rotation modes (``ModelConfig.mode_chooser``; not in the paper).
+
+The grid heads often put the right rotation in their second or third mode rather than the first:
+a flat wrench or scissors turned over fits the visuotactile cloud as well as the true pose, and
+only the colours of the two faces tell them apart (release 21, validation: Angular-S 9.3 deg from
+the first mode, 4.1 deg from the best of three; :mod:`vihope.models.rotation_modes`). The heads see
+the colours only in the normalised frame, where the two poses look alike. This module asks, per
+candidate rotation ``R_k`` (with the heads' position ``t``), whether the colours of the visible
+depth points make sense *in that candidate's object frame*: each point ``p`` goes to
+``R_k^T (p - t)``, the coloured points are binned on a ``G^3`` grid over ``[-extent, extent]^3``
+metres of the object frame (mean colour and point fraction per cell,
+:func:`~vihope.models.color_grid.binned_colors`), and the view direction ``-t / |t|`` goes to the
+object frame too. A wrench's light front seen from its front side is a consistent candidate; the
+same pixels under the flipped candidate put the light colour on the back. An MLP scores each
+candidate from that, the candidate's rotation and its mode descriptors
+(:data:`~vihope.models.rotation_modes.MODE_DESCRIPTORS`, also relative to the first mode); the
+highest score wins. The object's identity and model are never given: the chooser learns appearance
+from the training objects, as the heads do.
+
+Trained after the heads (:mod:`vihope.train.chooser_fit`, ``vihope-chooser fit``) on frames the heads never saw,
+by minimising the expected angular error of the softmax over the candidates. Inference only in the
+network (``ViHOPENet.forward`` in eval mode); the heads' training never sees it.
+
+Shapes: ``modes (B, K, 4)`` wxyz cam <- obj, ``descriptors (B, K, 3)``, ``position (B, 3)`` m,
+``points (B, N, 3)`` camera frame m, ``visible (B, N)`` bool, ``colors (B, N, 3)``;
+features ``(B, K, F)`` with ``F = 4 G^3 + 18``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from vihope.models.color_grid import binned_colors
+from vihope.models.rotation import quat_to_matrix_torch
+from vihope.models.rotation_modes import top_modes
+
+__all__ = ["CHOOSER_HIDDEN", "chooser_feature_dim", "candidate_features", "ModeChooser"]
+
+#: Hidden widths of the chooser's MLP.
+CHOOSER_HIDDEN = (256, 256)
+
+
+def chooser_feature_dim(cells: int) -> int:
+    """``F``: the colour grid's ``4 G^3`` values, the view direction (3), the rotation (9), the mode
+    descriptors (3) and their differences to the first mode's (3)."""
+    return 4 * cells ** 3 + 18
+
+
+def candidate_features(modes: torch.Tensor, descriptors: torch.Tensor, position: torch.Tensor, points: torch.Tensor,
+                       visible: torch.Tensor, colors: torch.Tensor, cells: int, extent: float) -> torch.Tensor:
+    """``(B, K, F)`` float32 features of each candidate rotation (module docstring)."""
+    b, k = modes.shape[:2]
+    if modes.shape != (b, k, 4) or descriptors.shape != (b, k, 3) or position.shape != (b, 3) \
+            or points.ndim != 3 or points.shape[0] != b or points.shape[2] != 3 \
+            or visible.shape != points.shape[:2] or colors.shape != points.shape:
+        raise ValueError(f"candidate_features: expected modes (B, K, 4), descriptors (B, K, 3), position (B, 3), "
+                         f"points (B, N, 3), visible (B, N), colors (B, N, 3); got {tuple(modes.shape)}, "
+                         f"{tuple(descriptors.shape)}, {tuple(position.shape)}, {tuple(points.shape)}, "
+                         f"{tuple(visible.shape)}, {tuple(colors.shape)}")
+    rot = quat_to_matrix_torch(modes.double().reshape(-1, 4)).reshape(b, k, 3, 3)          # cam <- obj
+    t = position.double()
+    rel = points.double() - t[:, None, :]                                                     # (B, N, 3)
+    obj = torch.einsum("bkji,bnj->bkni", rot, rel)                                            # R_k^T (p - t)
+    grid = binned_colors((obj / extent).float().reshape(b * k, -1, 3), visible.repeat_interleave(k, dim=0),
+                         colors.float().repeat_interleave(k, dim=0), cells, 1.0).reshape(b, k, -1)
+    view = -t / t.norm(dim=1, keepdim=True).clamp_min(1e-9)
+    view_obj = torch.einsum("bkji,bj->bki", rot, view)
+    desc = descriptors.double()
+    parts = [grid.double(), view_obj, rot.reshape(b, k, 9), desc, desc - desc[:, :1]]
+    return torch.cat(parts, dim=2).float()
+
+
+class ModeChooser(nn.Module):
+    """Scores ``candidates`` rotation modes of a grid head from pose-conditioned colour features.
+
+    Args:
+        cells: ``G``, cells per axis of the object-frame colour grid (>= 1).
+        candidates: ``K``, modes considered (>= 2).
+        extent: half side (m) of the object-frame grid; the largest object's half length or a bit more.
+        dropout: after the first hidden layer, in training.
+
+    ``input_mean`` / ``input_std`` (buffers, ``(F,)``) standardise the features; :mod:`vihope.train.chooser_fit`
+    sets them from the training features.
+    """
+
+    def __init__(self, cells: int, candidates: int, extent: float, dropout: float = 0.1) -> None:
+        super().__init__()
+        self.cells, self.candidates, self.extent = int(cells), int(candidates), float(extent)
+        dim = chooser_feature_dim(self.cells)
+        self.register_buffer("input_mean", torch.zeros(dim))
+        self.register_buffer("input_std", torch.ones(dim))
+        h1, h2 = CHOOSER_HIDDEN
+        self.net = nn.Sequential(nn.Linear(dim, h1), nn.ReLU(), nn.Dropout(dropout), nn.Linear(h1, h2), nn.ReLU(),
+                                 nn.Linear(h2, 1))
+
+    @property
+    def feature_dim(self) -> int:
+        return chooser_feature_dim(self.cells)
+
+    def scores(self, features: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """``(B, K)`` scores of ``(B, K, F)`` candidate features; invalid candidates ``-inf``."""
+        if features.ndim != 3 or features.shape[2] != self.feature_dim or valid.shape != features.shape[:2]:
+            raise ValueError(f"ModeChooser.scores expects (B, K, {self.feature_dim}) features and (B, K) valid, got "
+                             f"{tuple(features.shape)} and {tuple(valid.shape)}")
+        s = self.net((features - self.input_mean) / self.input_std)[..., 0]
+        return s.masked_fill(~valid, float("-inf"))
+
+    def candidates_of(self, probs: torch.Tensor, bins: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(modes (B, K, 4), descriptors (B, K, 3), valid (B, K))`` of ``(B, N)`` grid probabilities
+        (:func:`~vihope.models.rotation_modes.top_modes`), as tensors on ``probs``' device."""
+        modes, desc, valid = top_modes(probs.detach().double().cpu().numpy(), bins, self.candidates)
+        return tuple(torch.from_numpy(np.ascontiguousarray(a)).to(probs.device) for a in (modes, desc, valid))
+
+    @torch.no_grad()
+    def forward(self, probs: torch.Tensor, bins: int, position: torch.Tensor, points: torch.Tensor,
+                visible: torch.Tensor, colors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(quaternion (B, 4) wxyz w >= 0, chosen mode index (B,))`` for ``(B, N)`` grid probabilities."""
+        modes, desc, valid = self.candidates_of(probs, bins)
+        feats = candidate_features(modes, desc, position, points, visible, colors, self.cells, self.extent)
+        chosen = self.scores(feats, valid).argmax(dim=1)
+        q = modes[torch.arange(len(chosen), device=modes.device), chosen]
+        return torch.where(q[:, :1] < 0, -q, q).to(position.dtype), chosen
