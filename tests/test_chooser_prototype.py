@@ -1,0 +1,32 @@
+"""scripts/chooser_prototype.py, whose comparisons chose the mode chooser's design (docs/results_history.md), runs end to end."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "chooser_prototype.py"
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=600)
+
+
+def test_extract_fit_and_faces_on_tiny_grid_heads(synthetic_root, tiny_grid_checkpoint, tmp_path):
+    out = tmp_path / "val.npz"
+    done = _run("extract", "--checkpoint", str(tiny_grid_checkpoint), "--data", str(synthetic_root), "--split", "val",
+                "--out", str(out), "--points", "64")
+    assert done.returncode == 0, done.stderr[-2000:]
+    d = np.load(out)
+    assert d["modes"].shape == (len(d["oid"]), 3, 4) and d["crop"].shape == (len(d["oid"]), 11)
+    assert (d["npts"] <= 64).all() and (d["err"].min(1) <= d["err"][:, 0]).all()
+    fit = _run("fit", "--train", str(out), "--eval", str(out), "--cells", "2", "--epochs", "1", "--extra", "inter,fi,crop")
+    assert fit.returncode == 0, fit.stderr[-2000:]
+    first, chosen, best = (float(v) for v in re.search(r"first ([\d.]+) chosen ([\d.]+) .*best of three ([\d.]+)",
+                                                        fit.stdout).groups())
+    assert best <= chosen + 1e-6 and best <= first + 1e-6      # no choice beats the best candidate
+    faces = _run("faces", "--train", str(out), "--eval", str(out), "--objects", "flat_box", "--front-axis", "0,0,1")
+    assert faces.returncode == 0, faces.stderr[-2000:]
+    assert re.search(r"flat_box: face told on [\d.]+% of \d+ held-out frames", faces.stdout), faces.stdout
