@@ -47,7 +47,7 @@ def extract(args: argparse.Namespace) -> None:
             enc = model.encode_inputs(batch)
             feats = model.head_features(model.complete(enc["latent_partial"], enc["image_feature"]), enc)
             position, probs = model.heads(feats, enc["mu"], enc["sigma"], probabilities=True)
-            modes, per, valid = top_modes(probs.numpy(), mc.rotation_bins, 3)
+            modes, per, valid = top_modes(probs.numpy(), mc.rotation_bins, args.candidates)
             pts, vis, _ = partial_cloud(batch, mc.use_depth, mc.use_tactile).visible_depth()
             image = image_tensor(batch["rgb_crop"])
             rgb = point_colors(pts, image, batch["K"], batch["crop_box"])
@@ -67,16 +67,17 @@ def extract(args: argparse.Namespace) -> None:
                 cols[k].append(v)
     d = {k: np.concatenate(v) for k, v in cols.items()}
     q_true, oid = ds.data["pose"][:, 3:].double().numpy(), ds.data["object_id"].numpy()
-    d["err"] = np.stack([angular_sym_errors(q_true, d["modes"][:, j], oid, ds.library.symmetries) for j in range(3)], 1)
+    d["err"] = np.stack([angular_sym_errors(q_true, d["modes"][:, j], oid, ds.library.symmetries)
+                         for j in range(args.candidates)], 1)
     d.update(q_true=q_true, t_true=ds.data["pose"][:, :3].double().numpy(), oid=oid,
              traj=ds.data["traj_seed"].numpy().astype(np.int64), names=np.array(ds.object_names))
     np.savez(args.out, **d)
     print(f"{args.out}: {len(oid)} frames; first mode {d['err'][:, 0].mean():.3f} deg, best of two "
-          f"{d['err'][:, :2].min(1).mean():.3f}, best of three {d['err'].min(1).mean():.3f}")
+          f"{d['err'][:, :2].min(1).mean():.3f}, best of {d['err'].shape[1]} {d['err'].min(1).mean():.3f}")
 
 
 def _features(d: dict, cells: int, extra: set[str]) -> np.ndarray:
-    """``(B, 3, F)``: :func:`candidate_features` of the extracted points, with the ``extra`` inputs appended."""
+    """``(B, K, F)``: :func:`candidate_features` of the extracted points, with the ``extra`` inputs appended."""
     t = torch.from_numpy(d["t_est"])
     valid = torch.from_numpy(np.arange(d["pts"].shape[1])[None] < d["npts"][:, None])
     f = candidate_features(torch.from_numpy(d["modes"]), torch.from_numpy(d["per"]), t, torch.from_numpy(d["pts"]),
@@ -86,10 +87,11 @@ def _features(d: dict, cells: int, extra: set[str]) -> np.ndarray:
         v = valid.numpy()[..., None]
         mean = (d["rgb"] * v).sum(1) / np.maximum(v.sum(1), 1)
         view = f[:, :, 4 * cells ** 3:4 * cells ** 3 + 3]
-        parts += [np.repeat(mean[:, None], 3, 1), (view[..., :, None] * mean[:, None, None, :]).reshape(len(f), 3, 9)]
+        k = f.shape[1]
+        parts += [np.repeat(mean[:, None], k, 1), (view[..., :, None] * mean[:, None, None, :]).reshape(len(f), k, 9)]
     for key in ("fi", "crop"):
         if key in extra:
-            parts.append(np.repeat(d[key][:, None], 3, 1))
+            parts.append(np.repeat(d[key][:, None], f.shape[1], 1))
     return np.concatenate(parts, 2).astype(np.float32)
 
 
@@ -128,7 +130,7 @@ def fit(args: argparse.Namespace) -> None:
         chosen = d["err"][np.arange(len(c)), c]
         diff, half, n = clustered_mean_ci95(chosen - d["err"][:, 0], d["oid"] * 10**6 + d["traj"])
         print(f"{path}: first {d['err'][:, 0].mean():.3f} chosen {chosen.mean():.3f} (paired {diff:+.3f} +- {half:.3f}, "
-              f"{n} trajectories), best of three {d['err'].min(1).mean():.3f}")
+              f"{n} trajectories), best of {d['err'].shape[1]} {d['err'].min(1).mean():.3f}")
         print("  " + ", ".join(f"{d['names'][o]} {d['err'][d['oid'] == o, 0].mean():.1f} -> {chosen[d['oid'] == o].mean():.1f}"
                                 for o in np.unique(d["oid"])))
 
@@ -180,6 +182,7 @@ def main() -> None:
     e.add_argument("--split", default="train")
     e.add_argument("--out", required=True)
     e.add_argument("--points", type=int, default=256)
+    e.add_argument("--candidates", type=int, default=3, help="modes kept a frame (the shipped chooser: 3)")
     f = sub.add_parser("fit")
     f.add_argument("--train", required=True)
     f.add_argument("--eval", required=True)

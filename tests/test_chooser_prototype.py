@@ -24,7 +24,7 @@ def test_extract_fit_and_faces_on_tiny_grid_heads(synthetic_root, tiny_grid_chec
     assert (d["npts"] <= 64).all() and (d["err"].min(1) <= d["err"][:, 0]).all()
     fit = _run("fit", "--train", str(out), "--eval", str(out), "--cells", "2", "--epochs", "1", "--extra", "inter,fi,crop")
     assert fit.returncode == 0, fit.stderr[-2000:]
-    first, chosen, best = (float(v) for v in re.search(r"first ([\d.]+) chosen ([\d.]+) .*best of three ([\d.]+)",
+    first, chosen, best = (float(v) for v in re.search(r"first ([\d.]+) chosen ([\d.]+) .*best of 3 ([\d.]+)",
                                                         fit.stdout).groups())
     assert best <= chosen + 1e-6 and best <= first + 1e-6      # no choice beats the best candidate
     faces = _run("faces", "--train", str(out), "--eval", str(out), "--objects", "flat_box", "--front-axis", "0,0,1")
