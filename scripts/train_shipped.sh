@@ -202,11 +202,12 @@ vihope-train --data "$DATA" --preset default --ae-epochs 6 --gan-epochs 4 --thre
              --out $R/voxel_cnn --model voxel_cnn --export assets/checkpoints/voxel_cnn.pt
 vihope-eval --data "$DATA" --split test --out $R/eval_test --threads 2 --checkpoint assets/checkpoints/*.pt
 # the filters, each tuned on validation seeds: the shared one (methods without their own: ViTa-style,
-# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16, 17, 18, 19, 20 and 21; face consensus was tried in session 10 and not
+# DenseFusion-style, ICP), ViHOPE's (session 9, retuned with the same grid for releases 13, 15, 16, 17, 18, 19, 20, 21 and 22; face consensus was tried in session 10 and not
 # adopted, README "Face consensus"), and, with face consensus in the grid on the full suite's 220
 # validation trajectories (session 10), the refiner's and the oracle's; the refiner's was retuned for
 # release 20 in session 29 with confirm_agree_deg added to its grid (48 candidates, 12 min), and for release 21
-# in session 32 with the same grid (40 min on a slower host; the grid's 48 candidates scored on every core)
+# in session 32 with the same grid (40 min on a slower host; the grid's 48 candidates scored on every core), and
+# checked for release 22 in session 34 (a tie with the file: kept)
 vihope-bench tune-filter --suite quick --method "ViHOPE + ICP refine" --out assets/filter/pose_filter_tuned.json
 vihope-bench tune-filter --suite standard --method ViHOPE --out assets/filter/pose_filter_vihope.json \
              --grid '{"rotation_measurement_noise": [0.08, 0.16, 0.32], "position_measurement_noise": [0.003, 0.006], "gate_deg": [35, 70, 120, 179.9], "confirm_frames": [3, 5, 8], "confirm_agree_deg": [25, 50]}'
