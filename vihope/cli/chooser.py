@@ -1,6 +1,6 @@
 """``vihope-chooser fit``: train a rotation-mode chooser (:mod:`vihope.models.mode_chooser`) on a grid-head checkpoint.
 
-Example (release 22's chooser, README "Choosing the rotation mode")::
+Example (release 22's chooser; README, "Choosing among the rotation modes")::
 
     vihope-chooser fit --checkpoint runs/r21.pt --out runs/r22.pt \\
         --data data/vihope_extra960,data/vihope_extra1080 --eval data/vihope_extra1200:train,data/vihope_default:val
