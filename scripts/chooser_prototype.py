@@ -26,7 +26,7 @@ from vihope.checkpoint import load_model
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.geometry import quat_to_matrix
 from vihope.metrics import clustered_mean_ci95
-from vihope.models.color_grid import point_colors
+from vihope.models.color_grid import visible_colors
 from vihope.models.inputs import image_tensor, partial_cloud
 from vihope.models.mode_chooser import candidate_features
 from vihope.models.rotation_modes import top_modes
@@ -48,9 +48,8 @@ def extract(args: argparse.Namespace) -> None:
             feats = model.head_features(model.complete(enc["latent_partial"], enc["image_feature"]), enc)
             position, probs = model.heads(feats, enc["mu"], enc["sigma"], probabilities=True)
             modes, per, valid = top_modes(probs.numpy(), mc.rotation_bins, args.candidates)
-            pts, vis, _ = partial_cloud(batch, mc.use_depth, mc.use_tactile).visible_depth()
             image = image_tensor(batch["rgb_crop"])
-            rgb = point_colors(pts, image, batch["K"], batch["crop_box"])
+            pts, vis, _, rgb = visible_colors(batch, partial_cloud(batch, mc.use_depth, mc.use_tactile), image)
             sp, sc = np.zeros((len(pts), keep, 3), np.float32), np.zeros((len(pts), keep, 3), np.float32)
             count = np.zeros(len(pts), np.int32)
             for b in range(len(pts)):

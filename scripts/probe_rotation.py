@@ -204,9 +204,7 @@ def probe_decode(args: argparse.Namespace) -> None:
     ds = VisuoTactileDataset(args.data, args.split, compute_targets=False, voxel=mc.voxel)
     cache = head_feature_cache(model, ds)
     with torch.no_grad():
-        _, raw = model.heads._member_raw(cache.features, cache.mu, cache.sigma) if mc.head_members > 1 else (
-            None, model.heads(cache.features, cache.mu, cache.sigma, all_hypotheses=True)["rotation_logits"][None])
-        probs = torch.softmax(raw.double(), dim=-1).mean(dim=0)
+        _, probs = model.heads.rotation_probabilities(cache.features, cache.mu, cache.sigma)   # members' mean
     q_true, oid = cache.pose[:, 3:].double().numpy(), cache.object_id.numpy()
     groups = oid * 10**6 + ds.data["traj_seed"].numpy().astype(np.int64)
     shift, fit = (angular_sym_errors(q_true, probabilities_to_quat(probs, mc.rotation_bins, fit=f).numpy(), oid,
@@ -255,8 +253,7 @@ def probe_modes(args: argparse.Namespace) -> None:
         ds = VisuoTactileDataset(root, split, compute_targets=False, voxel=mc.voxel)
         cache = head_feature_cache(model, ds)
         with torch.no_grad():
-            _, raw = model.heads._member_raw(cache.features, cache.mu, cache.sigma)
-            probs = torch.softmax(raw.double(), dim=-1).mean(dim=0).numpy()
+            probs = model.heads.rotation_probabilities(cache.features, cache.mu, cache.sigma)[1].numpy()
         modes, desc = _two_modes(probs, mc.rotation_bins)
         q_true, oid = cache.pose[:, 3:].double().numpy(), cache.object_id.numpy()
         err = np.stack([angular_sym_errors(q_true, modes[:, j], oid, ds.library.symmetries) for j in (0, 1)], 1)

@@ -24,7 +24,8 @@ import torch
 from vihope.models.feature_kernels import binned_colors_kernel, kernel_array, point_colors_kernel
 from vihope.models.inputs import PartialCloud, image_tensor
 
-__all__ = ["COLOR_GRID_CHANNELS", "color_grid_dim", "point_colors", "binned_colors", "color_grid_feature"]
+__all__ = ["COLOR_GRID_CHANNELS", "color_grid_dim", "point_colors", "binned_colors", "visible_colors",
+           "color_grid_feature"]
 
 #: Values per cell: mean R, G, B (ImageNet-normalised) and the fraction of the points in the cell.
 COLOR_GRID_CHANNELS = 4
@@ -67,18 +68,30 @@ def binned_colors(normalized: torch.Tensor, valid: torch.Tensor, colors: torch.T
     return torch.from_numpy(out).to(normalized.device)
 
 
-def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int,
-                       image: torch.Tensor | None = None) -> torch.Tensor:
-    """``(B, 4 G^3)`` colour layout of a batch's depth points (see the module docstring).
-
-    Reads ``rgb_crop``, ``K`` and ``crop_box`` from ``batch``; ``cloud`` is its :class:`PartialCloud`.
-    ``image``: ``image_tensor(batch["rgb_crop"])`` when the caller has computed it already.
-    """
+def visible_colors(batch: dict[str, torch.Tensor], cloud: PartialCloud, image: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The depth points of ``cloud`` the camera sees, with their colours: ``(points (B, Nd, 3) m,
+    visible (B, Nd) bool, normalized (B, Nd, 3), colors (B, Nd, 3))`` (:meth:`PartialCloud.visible_depth`
+    and :func:`point_colors`). Reads ``rgb_crop``, ``K`` and ``crop_box`` from ``batch``; ``image``:
+    ``image_tensor(batch["rgb_crop"])`` when the caller has computed it already. The colour grid and
+    the mode chooser (:mod:`vihope.models.mode_chooser`) read the same."""
     for key in ("rgb_crop", "K", "crop_box"):
         if key not in batch:
             raise ValueError(f"the colour grid needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
                              f"found keys {sorted(batch)}")
     image = image_tensor(batch["rgb_crop"]) if image is None else image
     points, visible, normalized = cloud.visible_depth()
-    colors = point_colors(points, image, batch["K"], batch["crop_box"])
+    return points, visible, normalized, point_colors(points, image, batch["K"], batch["crop_box"])
+
+
+def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int,
+                       image: torch.Tensor | None = None,
+                       seen: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """``(B, 4 G^3)`` colour layout of a batch's depth points (see the module docstring).
+
+    Reads ``rgb_crop``, ``K`` and ``crop_box`` from ``batch``; ``cloud`` is its :class:`PartialCloud`.
+    ``image``: ``image_tensor(batch["rgb_crop"])`` when the caller has computed it already; ``seen``:
+    :func:`visible_colors` of the batch, likewise.
+    """
+    _, visible, normalized, colors = visible_colors(batch, cloud, image) if seen is None else seen
     return binned_colors(normalized, visible, colors, cells, extent=1.0)

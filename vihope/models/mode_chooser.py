@@ -36,7 +36,7 @@ from vihope.models.color_grid import binned_colors
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.models.rotation_modes import top_modes
 
-__all__ = ["CHOOSER_HIDDEN", "chooser_feature_dim", "candidate_features", "ModeChooser"]
+__all__ = ["CHOOSER_HIDDEN", "chooser_feature_dim", "candidate_features", "mode_candidates", "ModeChooser"]
 
 #: Hidden widths of the chooser's MLP.
 CHOOSER_HIDDEN = (256, 256)
@@ -70,6 +70,13 @@ def candidate_features(modes: torch.Tensor, descriptors: torch.Tensor, position:
     desc = descriptors.double()
     parts = [grid.double(), view_obj, rot.reshape(b, k, 9), desc, desc - desc[:, :1]]
     return torch.cat(parts, dim=2).float()
+
+
+def mode_candidates(probs: torch.Tensor, bins: int, count: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(modes (B, K, 4), descriptors (B, K, 3), valid (B, K))`` of ``(B, N)`` grid probabilities
+    (:func:`~vihope.models.rotation_modes.top_modes`), as tensors on ``probs``' device."""
+    modes, desc, valid = top_modes(probs.detach().double().cpu().numpy(), bins, count)
+    return tuple(torch.from_numpy(np.ascontiguousarray(a)).to(probs.device) for a in (modes, desc, valid))
 
 
 class ModeChooser(nn.Module):
@@ -107,17 +114,11 @@ class ModeChooser(nn.Module):
         s = self.net((features - self.input_mean) / self.input_std)[..., 0]
         return s.masked_fill(~valid, float("-inf"))
 
-    def candidates_of(self, probs: torch.Tensor, bins: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(modes (B, K, 4), descriptors (B, K, 3), valid (B, K))`` of ``(B, N)`` grid probabilities
-        (:func:`~vihope.models.rotation_modes.top_modes`), as tensors on ``probs``' device."""
-        modes, desc, valid = top_modes(probs.detach().double().cpu().numpy(), bins, self.candidates)
-        return tuple(torch.from_numpy(np.ascontiguousarray(a)).to(probs.device) for a in (modes, desc, valid))
-
     @torch.no_grad()
     def forward(self, probs: torch.Tensor, bins: int, position: torch.Tensor, points: torch.Tensor,
                 visible: torch.Tensor, colors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(quaternion (B, 4) wxyz w >= 0, chosen mode index (B,))`` for ``(B, N)`` grid probabilities."""
-        modes, desc, valid = self.candidates_of(probs, bins)
+        modes, desc, valid = mode_candidates(probs, bins, self.candidates)
         feats = candidate_features(modes, desc, position, points, visible, colors, self.cells, self.extent)
         chosen = self.scores(feats, valid).argmax(dim=1)
         q = modes[torch.arange(len(chosen), device=modes.device), chosen]

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
-from vihope.models.color_grid import color_grid_dim, color_grid_feature, point_colors
+from vihope.models.color_grid import color_grid_dim, color_grid_feature, visible_colors
 from vihope.models.concurrency import run_on
 from vihope.models.config import ModelConfig
 from vihope.models.gan import LatentDiscriminator, LatentGenerator
@@ -87,14 +87,14 @@ class ViHOPENet(nn.Module):
         latent_partial = run_on(executor, self.encoder, vp)
         image_feature = self.image_encoder(image)
         extra = {}
+        choosing = bool(cfg.mode_chooser) and not self.training
+        seen = visible_colors(batch, cloud, image) if cfg.color_grid or choosing else None   # coloured once, for both
         if cfg.color_grid:
-            extra["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid, image)
+            extra["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid, image, seen)
         if cfg.surface_grid >= 0:
             extra["surface"] = surface_feature(batch, cloud, cfg.surface_grid)
-        if cfg.mode_chooser and not self.training:
-            points, visible, _ = cloud.visible_depth()
-            extra.update(visible_points=points, visible=visible,
-                         visible_colors=point_colors(points, image, batch["K"], batch["crop_box"]))
+        if choosing:
+            extra.update(visible_points=seen[0], visible=seen[1], visible_colors=seen[3])
         return {"latent_partial": latent_partial.result(), "image_feature": image_feature, "mu": cloud.mu,
                 "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp, **extra}
 

@@ -28,10 +28,9 @@ from tqdm import tqdm
 
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.models import ModelConfig
-from vihope.models.color_grid import point_colors
-from vihope.models.inputs import image_tensor, partial_cloud
-from vihope.models.mode_chooser import ModeChooser, candidate_features
-from vihope.models.rotation_modes import top_modes
+from vihope.models.color_grid import visible_colors
+from vihope.models.inputs import partial_cloud
+from vihope.models.mode_chooser import ModeChooser, candidate_features, mode_candidates
 from vihope.train.validate import angular_sym_errors, eval_mode
 
 __all__ = ["ChooserInputs", "chooser_inputs", "fit_mode_chooser", "chosen_errors", "with_mode_chooser"]
@@ -75,9 +74,8 @@ def chooser_inputs(model: torch.nn.Module, dataset: VisuoTactileDataset, candida
             enc = model.encode_inputs(batch)
             latent = model.complete(enc["latent_partial"], enc["image_feature"])
             position, probs = model.heads.rotation_probabilities(model.head_features(latent, enc), enc["mu"], enc["sigma"])
-            modes, desc, valid = (torch.from_numpy(a) for a in top_modes(probs.numpy(), cfg.rotation_bins, candidates))
-            points, visible, _ = partial_cloud(batch, cfg.use_depth, cfg.use_tactile).visible_depth()
-            colors = point_colors(points, image_tensor(batch["rgb_crop"]), batch["K"], batch["crop_box"])
+            modes, desc, valid = mode_candidates(probs, cfg.rotation_bins, candidates)
+            points, visible, _, colors = visible_colors(batch, partial_cloud(batch, cfg.use_depth, cfg.use_tactile))
             cols["features"].append(candidate_features(modes, desc, position, points, visible, colors, cells, extent))
             cols["modes"].append(modes)
             cols["valid"].append(valid)
