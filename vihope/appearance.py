@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from vihope.frame import VisuoTactileFrame
 from vihope.geometry import camera_facing_pixels, quat_multiply
-from vihope.icp import ICPResult, _subsample, icp_point_to_plane
+from vihope.registration import ICPResult, icp_point_to_plane, subsample_cloud
 from vihope.symmetry import Symmetry
 
 __all__ = ["AppearanceCheck", "appearance_cost", "unit_colors"]
@@ -84,7 +84,7 @@ class AppearanceCheck:
                  symmetries: Mapping[str, Symmetry | None], iterations: int = 5, distance: float = 0.01,
                  max_rms: float = 0.005, margin: float = 0.02, points: int = 3000) -> None:
         self.iterations, self.distance, self.max_rms, self.margin = iterations, distance, max_rms, margin
-        self._colored = {name: tuple(_subsample(np.asarray(a, np.float64), points) for a in model)
+        self._colored = {name: tuple(subsample_cloud(np.asarray(a, np.float64), points) for a in model)
                          for name, model in colored.items()}
         self._symmetries = dict(symmetries)
 

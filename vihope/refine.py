@@ -4,9 +4,9 @@ A learned estimator on this project's CPU budget gets an object's position to ab
 and its long axis roughly right, but often picks the wrong one of the four in-hand "flips" (180 deg
 about an object axis), which the geometry of the visuotactile cloud can tell apart. The
 :class:`ICPRefiner` wraps an estimator: from its estimate ``(t, R)`` it fits the object model to
-the frame's cloud (masked depth + contact taxels, :func:`vihope.icp.visuotactile_cloud`) from
+the frame's cloud (masked depth + contact taxels, :func:`vihope.registration.visuotactile_cloud`) from
 ``R @ F`` for each hypothesis ``F`` (:func:`flip_hypotheses`), ranks the fits by trimmed RMS plus
-the free-space term of :func:`vihope.icp.free_space_violation`, and refines the best one. This is
+the free-space term of :func:`vihope.registration.free_space_violation`, and refines the best one. This is
 the classical "estimate, then ICP" of pose-estimation pipelines (PoseCNN+ICP, DenseFusion's
 refiner), applied after the estimator and usable with any of them.
 
@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 from vihope.appearance import AppearanceCheck
 from vihope.frame import PoseEstimate, VisuoTactileFrame
 from vihope.geometry import quat_canonical, quat_multiply, quat_to_matrix
-from vihope.icp import _subsample, best_hypothesis, icp_point_to_plane, visuotactile_cloud
+from vihope.registration import best_hypothesis, icp_point_to_plane, subsample_cloud, visuotactile_cloud
 from vihope.symmetry import Symmetry, fold_to_reference
 
 __all__ = ["RefineConfig", "ICPRefiner", "flip_classes", "flip_hypotheses", "FLIPS"]
@@ -193,7 +193,7 @@ class ICPRefiner:
                     raise ValueError(f"model {name!r} colors must be (M, 3) = {pts.shape} RGB in [0, 1], "
                                      f"got shape {col.shape}")
                 colored[name] = (pts, nrm, col)
-            pts, nrm = _subsample(pts, config.model_points), _subsample(nrm, config.model_points)
+            pts, nrm = subsample_cloud(pts, config.model_points), subsample_cloud(nrm, config.model_points)
             self._models[name] = (pts, nrm, cKDTree(pts), (symmetries or {}).get(name))
         self._appearance = AppearanceCheck(
             colored, symmetries or {}, config.appearance_iterations, config.distance, config.max_rms,
@@ -241,7 +241,7 @@ class ICPRefiner:
         to_camera = -quat_to_matrix(est.quaternion).T @ np.asarray(est.position, np.float64)
         flips = flip_hypotheses(symmetry, to_camera / max(float(np.linalg.norm(to_camera)), 1e-9))
         inits = [np.concatenate([est.position, quat_multiply(est.quaternion, f)]) for f in flips]
-        best = best_hypothesis(_subsample(cloud, c.hypothesis_points), tree, pts, nrm, inits, c.hypothesis_iterations,
+        best = best_hypothesis(subsample_cloud(cloud, c.hypothesis_points), tree, pts, nrm, inits, c.hypothesis_iterations,
                                c.hypothesis_distance, frame, c.free_space_weight)
         final = icp_point_to_plane(cloud, tree, pts, nrm, best.pose, c.iterations, c.distance)
         if not (final.rms <= c.max_rms and np.all(np.isfinite(final.pose))):
