@@ -1,4 +1,5 @@
-"""scripts/chooser_prototype.py, whose comparisons chose the mode chooser's design (docs/results_history.md), runs end to end."""
+"""scripts/chooser_prototype.py and chooser_cnn_prototype.py, whose comparisons chose the mode chooser's design
+(docs/results_history.md), run end to end."""
 
 import re
 import subprocess
@@ -10,8 +11,8 @@ import numpy as np
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "chooser_prototype.py"
 
 
-def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=600)
+def _run(*args: str, script: Path = SCRIPT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600)
 
 
 def test_extract_fit_and_faces_on_tiny_grid_heads(synthetic_root, tiny_grid_checkpoint, tmp_path):
@@ -28,5 +29,17 @@ def test_extract_fit_and_faces_on_tiny_grid_heads(synthetic_root, tiny_grid_chec
                                                         fit.stdout).groups())
     assert best <= chosen + 1e-6 and best <= first + 1e-6      # no choice beats the best candidate
     faces = _run("faces", "--train", str(out), "--eval", str(out), "--objects", "flat_box", "--front-axis", "0,0,1")
+    assert faces.returncode == 0, faces.stderr[-2000:]
+    assert re.search(r"flat_box: face told on [\d.]+% of \d+ held-out frames", faces.stdout), faces.stdout
+    # the crop-CNN variants (session 35) on the same extract
+    cnn = SCRIPT.with_name("chooser_cnn_prototype.py")
+    fit = _run("fit", "--train", f"{out}:{synthetic_root}:val", "--eval", f"{out}:{synthetic_root}:val", "--epochs", "1",
+               script=cnn)
+    assert fit.returncode == 0, fit.stderr[-2000:]
+    first, chosen, best = (float(v) for v in re.search(r"first ([\d.]+) chosen ([\d.]+) .*best of 3 ([\d.]+)",
+                                                        fit.stdout).groups())
+    assert best <= chosen + 1e-6 and best <= first + 1e-6
+    faces = _run("faces", "--train", str(synthetic_root), "--eval", str(synthetic_root), "--split", "val",
+                 "--object", "flat_box", "--front-axis", "0,0,1", "--epochs", "1", script=cnn)
     assert faces.returncode == 0, faces.stderr[-2000:]
     assert re.search(r"flat_box: face told on [\d.]+% of \d+ held-out frames", faces.stdout), faces.stdout

@@ -1,0 +1,206 @@
+"""Session 35's prototype: a small CNN on the whole RGB crop as an illumination reference for the mode chooser.
+
+The wrench's faces are light and dark grey under randomised light intensity; the fingers in the same
+crop (dark links, white pads) are lit by the same lights. Two questions, each on the crops of the
+datasets behind ``scripts/chooser_prototype.py``'s extracts (the object's depth points projected into
+the crop give a 4th, mask channel):
+
+``faces``: does a CNN tell a near-symmetric object's face toward the camera better than the colour
+statistics of ``chooser_prototype.py faces`` (given the true view angle, as there)?
+``fit``: the chooser of ``chooser_prototype.py fit`` with the CNN's 64-d embedding of the crop joined to
+every candidate's features, trained end to end with the same expected-error loss.
+
+    python scripts/chooser_cnn_prototype.py faces --train data/vihope_extra960,data/vihope_extra1080 --eval data/vihope_extra1200
+    python scripts/chooser_cnn_prototype.py fit --train runs/s34/x960.npz:data/vihope_extra960:train \\
+        --eval runs/s34/x1200.npz:data/vihope_extra1200:train --epochs 12
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from chooser_prototype import FRONT_AXES, _features  # noqa: E402
+
+from vihope.data.dataset import VisuoTactileDataset  # noqa: E402
+from vihope.geometry import quat_to_matrix  # noqa: E402
+from vihope.metrics import clustered_mean_ci95  # noqa: E402
+from vihope.models.point_fusion import project_to_crop  # noqa: E402
+
+
+def crops(ds: VisuoTactileDataset, rows: np.ndarray | None = None) -> torch.Tensor:
+    """``(B, 4, S, S)`` uint8: the RGB crop and a mask of the pixels the depth points project to."""
+    rows = np.arange(len(ds)) if rows is None else rows
+    rgb = ds.data["rgb_crop"][rows]
+    size = rgb.shape[1]
+    mask = torch.zeros(len(rows), size, size, dtype=torch.uint8)
+    for s in range(0, len(rows), 1024):
+        r = rows[s:s + 1024]
+        g = project_to_crop(ds.data["depth_points"][r].float(), ds.data["K"][r].float(), ds.data["crop_box"][r])
+        ij = ((g + 1) / 2 * size).long().clamp(0, size - 1)
+        valid = torch.arange(g.shape[1])[None] < ds.data["depth_count"][r][:, None]
+        b = torch.arange(len(r))[:, None].expand_as(valid)
+        mask[s:s + len(r)][b[valid], ij[..., 1][valid], ij[..., 0][valid]] = 255
+    return torch.cat([rgb.permute(0, 3, 1, 2), mask[:, None]], 1).contiguous()
+
+
+def crop_cnn(width: int, out: int) -> nn.Sequential:
+    """Four stride-2 conv + batch-norm + ReLU blocks, global average pool, a linear map to ``out``."""
+    def block(a: int, b: int, k: int) -> list[nn.Module]:
+        return [nn.Conv2d(a, b, k, 2, k // 2), nn.BatchNorm2d(b), nn.ReLU()]
+    w = width
+    return nn.Sequential(*block(4, w, 5), *block(w, 2 * w, 3), *block(2 * w, 2 * w, 3), *block(2 * w, 4 * w, 3),
+                         nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(4 * w, out))
+
+
+def _as_input(img: torch.Tensor) -> torch.Tensor:
+    return img.float() / 255.0 - 0.5
+
+
+def _face_set(root: str, split: str, name: str, front: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    ds = VisuoTactileDataset(root, split, compute_targets=False)
+    rows = np.flatnonzero(ds.data["object_id"].numpy() == list(ds.object_names).index(name))
+    pose = ds.data["pose"][rows].double().numpy()
+    t = pose[:, :3]
+    cos = np.einsum("bij,j,bi->b", quat_to_matrix(pose[:, 3:]), front,
+                    -t / np.linalg.norm(t, axis=1, keepdims=True))
+    return crops(ds, rows), torch.tensor(np.abs(cos), dtype=torch.float32)[:, None], torch.tensor(cos > 0).float()
+
+
+def faces(args: argparse.Namespace) -> None:
+    front = np.array(FRONT_AXES[args.object] if args.front_axis is None else [float(v) for v in args.front_axis.split(",")])
+    parts = [_face_set(r, args.split, args.object, front) for r in args.train.split(",")]
+    x, ac, y = (torch.cat([p[i] for p in parts]) for i in range(3))
+    xv, acv, yv = _face_set(args.eval, args.split, args.object, front)
+    torch.manual_seed(0)
+    cnn, head = crop_cnn(32, 128), nn.Sequential(nn.Linear(129, 64), nn.ReLU(), nn.Linear(64, 1))
+    params = list(cnn.parameters()) + list(head.parameters())
+    per_epoch = max(1, len(x) // 128)
+    opt = torch.optim.AdamW(params, 2e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 2e-3, total_steps=args.epochs * per_epoch)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(args.epochs):
+        cnn.train()
+        perm = torch.randperm(len(x), generator=gen)
+        for i in range(per_epoch):
+            r = perm[i * 128:(i + 1) * 128]
+            logit = head(torch.cat([cnn(_as_input(x[r])), ac[r]], 1))[:, 0]
+            loss = nn.functional.binary_cross_entropy_with_logits(logit, y[r])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+    cnn.eval()
+    with torch.no_grad():
+        logit = torch.cat([head(torch.cat([cnn(_as_input(xv[i:i + 512])), acv[i:i + 512]], 1))[:, 0]
+                           for i in range(0, len(xv), 512)])
+    right, a = ((logit > 0).float() == yv).numpy(), acv[:, 0].numpy()
+    bins = [(0.0, 0.15), (0.15, 0.3), (0.3, 0.6), (0.6, 1.01)]
+    per = ", ".join(f"|cos| {lo}-{hi} {right[(a >= lo) & (a < hi)].mean():.0%}" for lo, hi in bins)
+    print(f"{args.object}: face told on {right.mean():.1%} of {len(right)} held-out frames ({len(x)} train); {per}")
+
+
+class CropChooser(nn.Module):
+    """The prototype chooser's MLP on each candidate's features joined with the crop's CNN embedding."""
+
+    def __init__(self, features: int, embedding: int = 64) -> None:
+        super().__init__()
+        self.cnn = crop_cnn(32, embedding)
+        self.mlp = nn.Sequential(nn.Linear(features + embedding, 256), nn.ReLU(), nn.Dropout(0.1),
+                                 nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, 1))
+
+    def forward(self, x: torch.Tensor, img: torch.Tensor) -> torch.Tensor:
+        e = self.cnn(_as_input(img))
+        return self.mlp(torch.cat([x, e[:, None].expand(-1, x.shape[1], -1)], 2))[..., 0]
+
+
+def _chooser_set(spec: str) -> tuple[torch.Tensor, dict, torch.Tensor]:
+    npz, root, split = spec.split(":")
+    d = dict(np.load(npz))
+    return torch.from_numpy(_features(d, 8, set())), d, crops(VisuoTactileDataset(root, split, compute_targets=False))
+
+
+def fit(args: argparse.Namespace) -> None:
+    t0 = time.time()
+    feats, imgs, errs, valids = [], [], [], []
+    for spec in args.train.split(","):
+        f, d, c = _chooser_set(spec)
+        feats.append(f)
+        imgs.append(c)
+        errs.append(d["err"])
+        valids.append(d["valid"])
+    x, img = torch.cat(feats), torch.cat(imgs)
+    del feats, imgs
+    e, v = torch.from_numpy(np.concatenate(errs)).float(), torch.from_numpy(np.concatenate(valids))
+    flat = x.reshape(-1, x.shape[-1])
+    total, squares = torch.zeros(flat.shape[1], dtype=torch.float64), torch.zeros(flat.shape[1], dtype=torch.float64)
+    for s in range(0, len(flat), 65536):
+        block = flat[s:s + 65536].double()
+        total += block.sum(0)
+        squares += (block * block).sum(0)
+    mean = total / len(flat)
+    std = ((squares - len(flat) * mean * mean) / (len(flat) - 1)).clamp_min(0).sqrt() + 1e-3
+    mean, std = mean.float(), std.float()
+    for s in range(0, len(x), 8192):       # standardised in place: one copy of the features
+        x[s:s + 8192] -= mean
+        x[s:s + 8192] /= std
+    print(f"{len(x)} frames, inputs in {time.time() - t0:.0f} s", flush=True)
+    torch.manual_seed(0)
+    net = CropChooser(x.shape[-1])
+    per_epoch = max(1, len(x) // 256)
+    opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 1e-3, total_steps=args.epochs * per_epoch)
+    gen = torch.Generator().manual_seed(0)
+    net.train()
+    for _ in range(args.epochs):
+        perm = torch.randperm(len(x), generator=gen)
+        for i in range(per_epoch):
+            r = perm[i * 256:(i + 1) * 256]
+            w = torch.softmax(net(x[r], img[r]).masked_fill(~v[r], -1e9), 1)
+            loss = (w * e[r]).sum(1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+    net.eval()
+    print(f"trained in {time.time() - t0:.0f} s")
+    for spec in args.eval.split(","):
+        f, d, c = _chooser_set(spec)
+        with torch.no_grad():
+            s = torch.cat([net((f[i:i + 512] - mean) / std, c[i:i + 512]) for i in range(0, len(f), 512)])
+        pick = s.masked_fill(~torch.from_numpy(d["valid"]), -1e9).argmax(1).numpy()
+        chosen = d["err"][np.arange(len(pick)), pick]
+        diff, half, n = clustered_mean_ci95(chosen - d["err"][:, 0], d["oid"] * 10**6 + d["traj"])
+        print(f"{spec}: first {d['err'][:, 0].mean():.3f} chosen {chosen.mean():.3f} (paired {diff:+.3f} +- "
+              f"{half:.3f}, {n} trajectories), best of {d['err'].shape[1]} {d['err'].min(1).mean():.3f}")
+        print("  " + ", ".join(f"{d['names'][o]} {chosen[d['oid'] == o].mean():.1f}" for o in np.unique(d["oid"])))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("faces")
+    c.add_argument("--train", required=True, help="dataset folders (their train split), comma-separated")
+    c.add_argument("--eval", required=True, help="a dataset folder (its train split)")
+    c.add_argument("--split", default="train")
+    c.add_argument("--object", default="adjustable_wrench")
+    c.add_argument("--front-axis", default=None, help="x,y,z of the label side (default: the default object's)")
+    c.add_argument("--epochs", type=int, default=15)
+    f = sub.add_parser("fit")
+    f.add_argument("--train", required=True, help="extract.npz:dataset:split triples, comma-separated")
+    f.add_argument("--eval", required=True, help="as --train")
+    f.add_argument("--epochs", type=int, default=12)
+    args = p.parse_args()
+    torch.set_num_threads(2)
+    {"faces": faces, "fit": fit}[args.command](args)
+
+
+if __name__ == "__main__":
+    main()
