@@ -43,3 +43,24 @@ def test_extract_fit_and_faces_on_tiny_grid_heads(synthetic_root, tiny_grid_chec
                  "--object", "flat_box", "--front-axis", "0,0,1", "--epochs", "1", script=cnn)
     assert faces.returncode == 0, faces.stderr[-2000:]
     assert re.search(r"flat_box: face told on [\d.]+% of \d+ held-out frames", faces.stdout), faces.stdout
+
+
+def test_chooser_pair_scores_two_choosers_and_their_mean(synthetic_root, tiny_grid_checkpoint, tmp_path):
+    from vihope.cli.chooser import main as chooser_main
+
+    outs = []
+    for seed in (0, 1):
+        out = tmp_path / f"c{seed}.pt"
+        assert chooser_main(["fit", "--checkpoint", str(tiny_grid_checkpoint), "--data", str(synthetic_root),
+                             "--out", str(out), "--cells", "2", "--extent", "0.15", "--epochs", "1",
+                             "--batch-size", "4", "--seed", str(seed), "--threads", "1"]) == 0
+        outs.append(out)
+    script = SCRIPT.with_name("chooser_pair.py")
+    done = _run("--a", str(outs[0]), "--b", str(outs[1]), "--eval", f"{synthetic_root}:val", script=script)
+    assert done.returncode == 0, done.stderr[-2000:]
+    a, b, pair = (float(v) for v in re.search(r"a ([\d.]+) deg, b ([\d.]+), pair ([\d.]+)", done.stdout).groups())
+    assert min(a, b, pair) >= 0 and re.search(r"pair - a: [+-][\d.]+ \+- [\d.]+ deg", done.stdout), done.stdout
+    same = _run("--a", str(outs[0]), "--b", str(outs[0]), "--eval", f"{synthetic_root}:val", script=script)
+    assert "b - a: +0.000 +- 0.000" in same.stdout and re.search(r"a ([\d.]+) deg, b \1, pair \1", same.stdout)
+    plain = _run("--a", str(tiny_grid_checkpoint), "--b", str(outs[1]), "--eval", f"{synthetic_root}:val", script=script)
+    assert plain.returncode != 0 and "holds no mode chooser" in plain.stderr

@@ -157,6 +157,24 @@ def test_a_fitted_chooser_round_trips_and_the_eval_forward_returns_its_chosen_mo
     assert again_model.mode_chooser.net[0].weight.shape[1] == chooser_feature_dim(1)
 
 
+def test_float16_features_store_the_float32_ones_rounded_and_fit_alike(synthetic_root, grid_model):
+    path, out = grid_model
+    model, mc, _, _ = load_model(path)
+    val = VisuoTactileDataset(synthetic_root, "val", compute_targets=False, voxel=mc.voxel)
+    full = chooser_inputs(model, val, candidates=3, cells=2, extent=0.15, batch_size=16)
+    half = chooser_inputs(model, val, candidates=3, cells=2, extent=0.15, batch_size=16, feature_dtype=torch.float16)
+    assert half.features.dtype == torch.float16 and full.features.dtype == torch.float32
+    assert torch.equal(half.features, full.features.half()) and torch.equal(half.errors, full.errors)
+    a, _ = fit_mode_chooser(full, cells=2, candidates=3, extent=0.15, epochs=2, batch_size=4, seed=1)
+    b, _ = fit_mode_chooser(half, cells=2, candidates=3, extent=0.15, epochs=2, batch_size=4, seed=1)
+    assert torch.allclose(a.input_mean, b.input_mean, atol=1e-2)
+    assert all(torch.allclose(x, y, atol=0.05) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    chosen, _ = chosen_errors(b, half)
+    assert chosen.shape == (len(val),) and np.all(chosen >= half.errors.min(1).values.numpy() - 1e-6)
+    with pytest.raises(ValueError, match="feature_dtype must be one of"):
+        chooser_inputs(model, val, candidates=3, cells=2, extent=0.15, feature_dtype=torch.int8)
+
+
 def test_cli_names_a_bad_eval_pair(synthetic_root, grid_model, capsys):
     from vihope.cli.chooser import main as chooser_main
 

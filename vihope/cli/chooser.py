@@ -24,7 +24,8 @@ from vihope.checkpoint import load_model, load_model_payload, resolve_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import clustered_mean_ci95
 from vihope.models.config import MAX_COLOR_GRID
-from vihope.train.chooser_fit import ChooserInputs, chooser_inputs, chosen_errors, fit_mode_chooser, with_mode_chooser
+from vihope.train.chooser_fit import (FEATURE_DTYPES, ChooserInputs, chooser_inputs, chosen_errors, fit_mode_chooser,
+                                      with_mode_chooser)
 
 __all__ = ["main", "build_parser"]
 
@@ -46,14 +47,18 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--epochs", type=int, default=20)
     f.add_argument("--batch-size", type=int, default=256)
     f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--feature-dtype", choices=sorted(FEATURE_DTYPES), default="float32",
+                   help="storage of the training features (float16: half the memory, for many batches)")
     f.add_argument("--threads", type=int, default=2, help="torch threads (a process-wide setting)")
     return p
 
 
-def _inputs(model: torch.nn.Module, spec: tuple[str, str], args: argparse.Namespace) -> ChooserInputs:
+def _inputs(model: torch.nn.Module, spec: tuple[str, str], args: argparse.Namespace,
+            dtype: torch.dtype = torch.float32) -> ChooserInputs:
     root, split = spec
     ds = VisuoTactileDataset(root, split, compute_targets=False, voxel=model.config.voxel)
-    return chooser_inputs(model, ds, args.candidates, args.cells, args.extent, progress=True)
+    return chooser_inputs(model, ds, args.candidates, args.cells, args.extent, progress=True,
+                          feature_dtype=dtype)
 
 
 def _pairs(text: str) -> list[tuple[str, str]]:
@@ -94,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         if not roots:
             raise ValueError("--data names no dataset folder")
         t0 = time.perf_counter()
-        train = ChooserInputs.concat([_inputs(model, (r, args.split), args) for r in roots])
+        dtype = FEATURE_DTYPES[args.feature_dtype]   # the training features' storage; --eval is scored in float32
+        train = ChooserInputs.concat([_inputs(model, (r, args.split), args, dtype) for r in roots])
         chooser, history = fit_mode_chooser(train, args.cells, args.candidates, args.extent, args.epochs,
                                             batch_size=args.batch_size, seed=args.seed, progress=True)
         seconds = time.perf_counter() - t0
@@ -103,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         scores = {f"{r}:{s}": _score(f"{r}:{s}", chooser, _inputs(model, (r, s), args), names) for r, s in evals}
         payload = with_mode_chooser(load_model_payload(path), chooser, {
             "command": command, "checkpoint": str(path), "data": roots, "split": args.split, "epochs": args.epochs,
-            "seed": args.seed, "seconds": round(seconds, 1), "history": history, "scores": scores})
+            "feature_dtype": args.feature_dtype, "seed": args.seed, "seconds": round(seconds, 1), "history": history,
+            "scores": scores})
     except (ValueError, FileNotFoundError) as e:
         print(f"vihope-chooser: {e}", file=sys.stderr)
         return 2

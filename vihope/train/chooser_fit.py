@@ -33,13 +33,17 @@ from vihope.models.inputs import partial_cloud
 from vihope.models.mode_chooser import ModeChooser, candidate_features, mode_candidates
 from vihope.train.validate import angular_sym_errors, eval_mode
 
-__all__ = ["ChooserInputs", "chooser_inputs", "fit_mode_chooser", "chosen_errors", "with_mode_chooser"]
+__all__ = ["FEATURE_DTYPES", "ChooserInputs", "chooser_inputs", "fit_mode_chooser", "chosen_errors", "with_mode_chooser"]
+
+#: Storage types of :attr:`ChooserInputs.features`, by name (``vihope-chooser fit --feature-dtype``).
+FEATURE_DTYPES = {"float32": torch.float32, "float16": torch.float16}
 
 
 @dataclass(frozen=True)
 class ChooserInputs:
-    """Per frame: ``features (N, K, F)`` float32, ``errors (N, K)`` Angular-S (deg) of each mode,
-    ``valid (N, K)`` bool, ``object_id (N,)``, ``traj_seed (N,)``."""
+    """Per frame: ``features (N, K, F)`` float32 or float16 (storage only: the fit and the scoring
+    compute in float32), ``errors (N, K)`` Angular-S (deg) of each mode, ``valid (N, K)`` bool,
+    ``object_id (N,)``, ``traj_seed (N,)``."""
 
     features: torch.Tensor
     errors: torch.Tensor
@@ -60,8 +64,14 @@ class ChooserInputs:
 
 @torch.no_grad()
 def chooser_inputs(model: torch.nn.Module, dataset: VisuoTactileDataset, candidates: int, cells: int, extent: float,
-                   batch_size: int = 256, progress: bool = False) -> ChooserInputs:
-    """:class:`ChooserInputs` of every frame of ``dataset`` under ``model`` (a ViHOPE with grid heads)."""
+                   batch_size: int = 256, progress: bool = False, feature_dtype: torch.dtype = torch.float32
+                   ) -> ChooserInputs:
+    """:class:`ChooserInputs` of every frame of ``dataset`` under ``model`` (a ViHOPE with grid heads).
+
+    ``feature_dtype``: how the features are stored, float32 or float16 (half the memory: 200,000
+    frames of 3 candidates on an 8^3 grid take 4.9 GB in float32)."""
+    if feature_dtype not in FEATURE_DTYPES.values():
+        raise ValueError(f"feature_dtype must be one of {sorted(FEATURE_DTYPES)}, got {feature_dtype!r}")
     cfg = model.config
     if cfg.kind != "vihope" or cfg.rotation_representation != "bins":
         raise ValueError(f"a mode chooser needs a ViHOPE with grid heads (rotation 'bins'), got kind {cfg.kind!r}, "
@@ -76,7 +86,8 @@ def chooser_inputs(model: torch.nn.Module, dataset: VisuoTactileDataset, candida
             position, probs = model.heads.rotation_probabilities(model.head_features(latent, enc), enc["mu"], enc["sigma"])
             modes, desc, valid = mode_candidates(probs, cfg.rotation_bins, candidates)
             points, visible, _, colors = visible_colors(batch, partial_cloud(batch, cfg.use_depth, cfg.use_tactile))
-            cols["features"].append(candidate_features(modes, desc, position, points, visible, colors, cells, extent))
+            cols["features"].append(candidate_features(modes, desc, position, points, visible, colors, cells,
+                                                       extent).to(feature_dtype))
             cols["modes"].append(modes)
             cols["valid"].append(valid)
     modes = torch.cat(cols["modes"]).numpy()
@@ -116,7 +127,7 @@ def fit_mode_chooser(inputs: ChooserInputs, cells: int, candidates: int, extent:
             perm, total = torch.randperm(len(inputs), generator=gen), 0.0
             for i in range(per_epoch):
                 rows = perm[i * batch_size:(i + 1) * batch_size]
-                weights = torch.softmax(chooser.scores(inputs.features[rows], inputs.valid[rows]), dim=1)
+                weights = torch.softmax(chooser.scores(inputs.features[rows].float(), inputs.valid[rows]), dim=1)
                 loss = (weights * inputs.errors[rows]).sum(dim=1).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -144,7 +155,7 @@ def _column_statistics(rows: torch.Tensor, chunk: int = 65536) -> tuple[torch.Te
 @torch.no_grad()
 def chosen_errors(chooser: ModeChooser, inputs: ChooserInputs, batch_size: int = 4096) -> tuple[np.ndarray, np.ndarray]:
     """``(errors (N,) deg of the chosen modes, chosen index (N,))``."""
-    chosen = torch.cat([chooser.scores(inputs.features[s:s + batch_size], inputs.valid[s:s + batch_size]).argmax(1)
+    chosen = torch.cat([chooser.scores(inputs.features[s:s + batch_size].float(), inputs.valid[s:s + batch_size]).argmax(1)
                         for s in range(0, len(inputs), batch_size)])
     return inputs.errors[torch.arange(len(inputs)), chosen].double().numpy(), chosen.numpy()
 

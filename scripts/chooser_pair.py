@@ -1,0 +1,64 @@
+"""Two mode choosers on the same frames, and the pair scoring each candidate by the mean of their scores.
+
+Both checkpoints must hold the same heads (a chooser refitted with ``vihope-chooser fit`` on the same
+input checkpoint) and choosers with the same grid; the candidates and their features are computed once,
+under the first. Prints each dataset's mean Angular-S of ``--a``'s choice, ``--b``'s and the pair's, with
+the paired change against ``--a`` (95% interval over trajectories). Session 35's comparison of release
+22's chooser with the sixteen-batch refit (docs/results_history.md, "Session 35"):
+
+    python scripts/chooser_pair.py --a assets/checkpoints/vihope_default.pt --b runs/s35/r23.pt \\
+        --eval data/vihope_extra1200:train,data/vihope_default:val
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from vihope.checkpoint import load_model
+from vihope.data.dataset import VisuoTactileDataset
+from vihope.metrics import clustered_mean_ci95
+from vihope.train.chooser_fit import chooser_inputs
+
+
+def _scores(model: torch.nn.Module, features: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    with torch.no_grad():
+        return torch.cat([model.mode_chooser.scores(features[s:s + 4096], valid[s:s + 4096])
+                          for s in range(0, len(features), 4096)])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--a", required=True, help="checkpoint with a mode chooser (the reference)")
+    p.add_argument("--b", required=True, help="checkpoint with another chooser on the same heads")
+    p.add_argument("--eval", required=True, help="root:split pairs, comma-separated")
+    args = p.parse_args()
+    torch.set_num_threads(2)
+    a, b = load_model(args.a)[0], load_model(args.b)[0]
+    for m, name in ((a, args.a), (b, args.b)):
+        if m.mode_chooser is None:
+            raise SystemExit(f"{name} holds no mode chooser (ModelConfig.mode_chooser = 0)")
+    ca, cb = a.mode_chooser, b.mode_chooser
+    if (ca.cells, ca.candidates, ca.extent) != (cb.cells, cb.candidates, cb.extent):
+        raise SystemExit(f"the choosers differ in grid: {(ca.cells, ca.candidates, ca.extent)} against "
+                         f"{(cb.cells, cb.candidates, cb.extent)}")
+    for item in filter(None, args.eval.split(",")):
+        root, _, split = item.rpartition(":")
+        ds = VisuoTactileDataset(root, split, compute_targets=False, voxel=a.config.voxel)
+        inputs = chooser_inputs(a, ds, ca.candidates, ca.cells, ca.extent)
+        sa, sb = _scores(a, inputs.features, inputs.valid), _scores(b, inputs.features, inputs.valid)
+        errors = inputs.errors.double().numpy()
+        groups = inputs.object_id.astype(np.int64) * 10**6 + inputs.traj_seed
+        rows = np.arange(len(errors))
+        chosen = {k: errors[rows, s.argmax(1).numpy()] for k, s in (("a", sa), ("b", sb), ("pair", (sa + sb) / 2))}
+        print(f"{item} ({len(errors)} frames): a {chosen['a'].mean():.3f} deg, b {chosen['b'].mean():.3f}, "
+              f"pair {chosen['pair'].mean():.3f}")
+        for k in ("b", "pair"):
+            diff, half, n = clustered_mean_ci95(chosen[k] - chosen["a"], groups)
+            print(f"  {k} - a: {diff:+.3f} +- {half:.3f} deg ({n} trajectories)")
+
+
+if __name__ == "__main__":
+    main()
