@@ -9,15 +9,23 @@ the crop give a 4th, mask channel):
 statistics of ``chooser_prototype.py faces`` (given the true view angle, as there)?
 ``fit``: the chooser of ``chooser_prototype.py fit`` with the CNN's 64-d embedding of the crop joined to
 every candidate's features, trained end to end with the same expected-error loss.
+``front``: two stages instead: a CNN regresses the cosine between the label side's normal and the view
+direction (every default object has a label side, ``vihope_env/objects/procedural.py``), cross-fitted
+on two halves of the train batches so that the chooser trains on out-of-fold predictions; the chooser
+then gets that cosine ``c`` and ``c`` times each candidate's view direction in its object frame.
+``--no-front`` fits the same chooser without them (the baseline on the same extracts).
 
     python scripts/chooser_cnn_prototype.py faces --train data/vihope_extra960,data/vihope_extra1080 --eval data/vihope_extra1200
     python scripts/chooser_cnn_prototype.py fit --train runs/s34/x960.npz:data/vihope_extra960:train \\
         --eval runs/s34/x1200.npz:data/vihope_extra1200:train --epochs 12
+    python scripts/chooser_cnn_prototype.py front --train runs/s34/x960.npz:data/vihope_extra960:train,... \\
+        --eval runs/s34/x1200.npz:data/vihope_extra1200:train
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -183,6 +191,130 @@ def fit(args: argparse.Namespace) -> None:
         print("  " + ", ".join(f"{d['names'][o]} {chosen[d['oid'] == o].mean():.1f}" for o in np.unique(d["oid"])))
 
 
+@functools.lru_cache(maxsize=None)
+def _front_axis(name: str) -> tuple[float, float, float]:
+    from vihope_env.objects.procedural import build_procedural
+
+    return build_procedural(name).front_axis
+
+
+def _label_cos(d: dict, axis: np.ndarray | None = None) -> np.ndarray:
+    """``(B,)`` cosine between each frame's label-side normal (``axis`` for every object, else each default
+    object's own) and the direction to the camera (object frame)."""
+    axes = np.array([axis if axis is not None else _front_axis(str(n)) for n in d["names"]], np.float64)
+    t = d["t_true"]
+    return np.einsum("bij,bj,bi->b", quat_to_matrix(d["q_true"]), axes[d["oid"]],
+                     -t / np.linalg.norm(t, axis=1, keepdims=True))
+
+
+def _train_front_cnn(img: torch.Tensor, target: torch.Tensor, epochs: int, seed: int) -> nn.Module:
+    torch.manual_seed(seed)
+    cnn = crop_cnn(32, 1)
+    per_epoch = max(1, len(img) // 128)
+    opt = torch.optim.AdamW(cnn.parameters(), 2e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 2e-3, total_steps=epochs * per_epoch)
+    gen = torch.Generator().manual_seed(seed)
+    cnn.train()
+    for _ in range(epochs):
+        perm = torch.randperm(len(img), generator=gen)
+        for i in range(per_epoch):
+            r = perm[i * 128:(i + 1) * 128]
+            loss = ((torch.tanh(cnn(_as_input(img[r]))[:, 0]) - target[r]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+    return cnn.eval()
+
+
+@torch.no_grad()
+def _predict_front(cnns: list[nn.Module], img: torch.Tensor) -> np.ndarray:
+    out = [torch.cat([torch.tanh(c(_as_input(img[i:i + 512]))[:, 0]) for i in range(0, len(img), 512)]) for c in cnns]
+    return torch.stack(out).mean(0).numpy()
+
+
+def _with_front(f: np.ndarray, c: np.ndarray, cells: int) -> np.ndarray:
+    view = f[:, :, 4 * cells ** 3:4 * cells ** 3 + 3]
+    k = f.shape[1]
+    return np.concatenate([f, np.repeat(c[:, None, None], k, 1), view * c[:, None, None]], 2).astype(np.float32)
+
+
+def front(args: argparse.Namespace) -> None:
+    t0 = time.time()
+    axis = None if args.front_axis is None else np.array([float(v) for v in args.front_axis.split(",")])
+    sets = []
+    for spec in args.train.split(","):
+        npz, root, split = spec.split(":")
+        d = dict(np.load(npz))
+        sets.append((d, None if args.no_front else crops(VisuoTactileDataset(root, split, compute_targets=False))))
+    evals = []
+    for spec in args.eval.split(","):
+        npz, root, split = spec.split(":")
+        d = dict(np.load(npz))
+        evals.append((spec, d, None if args.no_front else crops(VisuoTactileDataset(root, split, compute_targets=False))))
+    if args.no_front:
+        c_train = [None] * len(sets)
+        c_eval = [None] * len(evals)
+    else:
+        halves = [list(range(0, len(sets), 2)), list(range(1, len(sets), 2))]
+        cnns, c_train = [], [None] * len(sets)
+        for h, rows in enumerate(halves):
+            img = torch.cat([sets[i][1] for i in rows])
+            target = torch.from_numpy(np.concatenate([_label_cos(sets[i][0], axis) for i in rows])).float()
+            cnns.append(_train_front_cnn(img, target, args.cnn_epochs, h))
+            del img
+            print(f"front CNN {h} trained on {len(target)} frames, {time.time() - t0:.0f} s", flush=True)
+        for h, rows in enumerate(halves):
+            for i in halves[1 - h]:
+                c_train[i] = _predict_front([cnns[h]], sets[i][1])
+        c_eval = [_predict_front(cnns, img) for _, _, img in evals]
+        for (spec, d, _), c in zip(evals, c_eval):
+            cos = _label_cos(d, axis)
+            wrench = d["oid"] == list(d["names"]).index("adjustable_wrench") if "adjustable_wrench" in d["names"] else None
+            sign = np.sign(c) == np.sign(cos)
+            print(f"{spec}: label side's sign right on {sign.mean():.1%}"
+                  + ("" if wrench is None else f" (wrench {sign[wrench].mean():.1%})"), flush=True)
+    x = np.concatenate([_features(d, 8, set()) if c is None else _with_front(_features(d, 8, set()), c, 8)
+                        for (d, _), c in zip(sets, c_train)])
+    e = torch.from_numpy(np.concatenate([d["err"] for d, _ in sets])).float()
+    v = torch.from_numpy(np.concatenate([d["valid"] for d, _ in sets]))
+    sets = [(d, None) for d, _ in sets]
+    mean, std = x.reshape(-1, x.shape[-1]).mean(0), x.reshape(-1, x.shape[-1]).std(0) + 1e-3
+    x -= mean
+    x /= std
+    xs = torch.from_numpy(x)
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(x.shape[-1], 256), nn.ReLU(), nn.Dropout(0.1), nn.Linear(256, 256), nn.ReLU(),
+                        nn.Linear(256, 1))
+    batch = min(256, len(xs))
+    per_epoch = len(xs) // batch
+    opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 1e-3, total_steps=args.epochs * per_epoch)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(args.epochs):
+        perm = torch.randperm(len(xs), generator=gen)
+        for i in range(per_epoch):
+            r = perm[i * batch:(i + 1) * batch]
+            w = torch.softmax(net(xs[r])[..., 0].masked_fill(~v[r], -1e9), 1)
+            loss = (w * e[r]).sum(1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+    net.eval()
+    print(f"chooser trained, {time.time() - t0:.0f} s")
+    for (spec, d, _), c in zip(evals, c_eval):
+        f = _features(d, 8, set()) if c is None else _with_front(_features(d, 8, set()), c, 8)
+        with torch.no_grad():
+            s = net(torch.from_numpy((f - mean) / std))[..., 0]
+        pick = s.masked_fill(~torch.from_numpy(d["valid"]), -1e9).argmax(1).numpy()
+        chosen = d["err"][np.arange(len(pick)), pick]
+        diff, half, n = clustered_mean_ci95(chosen - d["err"][:, 0], d["oid"] * 10**6 + d["traj"])
+        print(f"{spec}: first {d['err'][:, 0].mean():.3f} chosen {chosen.mean():.3f} (paired {diff:+.3f} +- "
+              f"{half:.3f}, {n} trajectories), best of {d['err'].shape[1]} {d['err'].min(1).mean():.3f}")
+        print("  " + ", ".join(f"{d['names'][o]} {chosen[d['oid'] == o].mean():.1f}" for o in np.unique(d["oid"])))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -197,9 +329,16 @@ def main() -> None:
     f.add_argument("--train", required=True, help="extract.npz:dataset:split triples, comma-separated")
     f.add_argument("--eval", required=True, help="as --train")
     f.add_argument("--epochs", type=int, default=12)
+    g = sub.add_parser("front")
+    g.add_argument("--train", required=True, help="extract.npz:dataset:split triples, comma-separated (>= 2)")
+    g.add_argument("--eval", required=True, help="as --train")
+    g.add_argument("--cnn-epochs", type=int, default=5)
+    g.add_argument("--epochs", type=int, default=20)
+    g.add_argument("--no-front", action="store_true", help="the chooser without the label-side cosine")
+    g.add_argument("--front-axis", default=None, help="x,y,z label side for every object (default: each default object's)")
     args = p.parse_args()
     torch.set_num_threads(2)
-    {"faces": faces, "fit": fit}[args.command](args)
+    {"faces": faces, "fit": fit, "front": front}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -39,6 +39,13 @@ def test_extract_fit_and_faces_on_tiny_grid_heads(synthetic_root, tiny_grid_chec
     first, chosen, best = (float(v) for v in re.search(r"first ([\d.]+) chosen ([\d.]+) .*best of 3 ([\d.]+)",
                                                         fit.stdout).groups())
     assert best <= chosen + 1e-6 and best <= first + 1e-6
+    for extra in ((), ("--no-front",)):
+        two = f"{out}:{synthetic_root}:val,{out}:{synthetic_root}:val"
+        front = _run("front", "--train", two, "--eval", f"{out}:{synthetic_root}:val", "--front-axis", "0,0,1",
+                     "--cnn-epochs", "1", "--epochs", "1", *extra, script=cnn)
+        assert front.returncode == 0, front.stderr[-2000:]
+        assert re.search(r"chosen ([\d.]+) .*best of 3", front.stdout), front.stdout
+        assert ("label side's sign right on" in front.stdout) == (not extra)
     faces = _run("faces", "--train", str(synthetic_root), "--eval", str(synthetic_root), "--split", "val",
                  "--object", "flat_box", "--front-axis", "0,0,1", "--epochs", "1", script=cnn)
     assert faces.returncode == 0, faces.stderr[-2000:]
