@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from filter_trajectories import flip_frames, noisy_estimates, smooth_trajectory
-from vihope.filter import PoseFilter, PoseFilterConfig, fold_to_reference, load_filter_config, score_candidates, score_filter, \
-    tune_filter
+from vihope.filter import (PoseFilter, PoseFilterConfig, fold_to_reference, load_filter_config, score_candidates,
+                           score_filter, tune_filter)
 from vihope.frame import PoseEstimate
 from vihope.geometry import angular_error, quat_from_axis_angle, quat_multiply, random_quaternion
 from vihope.symmetry import Symmetry, flip_hypotheses
