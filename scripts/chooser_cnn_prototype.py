@@ -41,6 +41,7 @@ from vihope.data.dataset import VisuoTactileDataset  # noqa: E402
 from vihope.geometry import quat_to_matrix  # noqa: E402
 from vihope.metrics import clustered_mean_ci95  # noqa: E402
 from vihope.models.point_fusion import project_to_crop  # noqa: E402
+from vihope.train.chooser_fit import _column_statistics  # noqa: E402
 
 
 def crops(ds: VisuoTactileDataset, rows: np.ndarray | None = None) -> torch.Tensor:
@@ -115,6 +116,36 @@ def faces(args: argparse.Namespace) -> None:
     print(f"{args.object}: face told on {right.mean():.1%} of {len(right)} held-out frames ({len(x)} train); {per}")
 
 
+def _train_expected_error(scores, params, n: int, errors: torch.Tensor, valid: torch.Tensor, epochs: int) -> None:
+    """The chooser's loss (expected Angular-S of the softmax over candidates) minimised over ``n`` frames:
+    ``scores(rows)`` gives ``(len(rows), K)``; AdamW, one-cycle 1e-3, batches of 256, seed 0."""
+    batch = min(256, n)
+    per_epoch = n // batch
+    opt = torch.optim.AdamW(params, 1e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 1e-3, total_steps=epochs * per_epoch)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(epochs):
+        perm = torch.randperm(n, generator=gen)
+        for i in range(per_epoch):
+            r = perm[i * batch:(i + 1) * batch]
+            w = torch.softmax(scores(r).masked_fill(~valid[r], -1e9), 1)
+            loss = (w * errors[r]).sum(1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+
+
+def _report(spec: str, d: dict, scores: torch.Tensor) -> None:
+    """The chosen candidates' Angular-S on an extract against its first mode, paired by trajectory, per object."""
+    pick = scores.masked_fill(~torch.from_numpy(d["valid"]), -1e9).argmax(1).numpy()
+    chosen = d["err"][np.arange(len(pick)), pick]
+    diff, half, n = clustered_mean_ci95(chosen - d["err"][:, 0], d["oid"] * 10**6 + d["traj"])
+    print(f"{spec}: first {d['err'][:, 0].mean():.3f} chosen {chosen.mean():.3f} (paired {diff:+.3f} +- "
+          f"{half:.3f}, {n} trajectories), best of {d['err'].shape[1]} {d['err'].min(1).mean():.3f}")
+    print("  " + ", ".join(f"{d['names'][o]} {chosen[d['oid'] == o].mean():.1f}" for o in np.unique(d["oid"])))
+
+
 class CropChooser(nn.Module):
     """The prototype chooser's MLP on each candidate's features joined with the crop's CNN embedding."""
 
@@ -147,48 +178,23 @@ def fit(args: argparse.Namespace) -> None:
     x, img = torch.cat(feats), torch.cat(imgs)
     del feats, imgs
     e, v = torch.from_numpy(np.concatenate(errs)).float(), torch.from_numpy(np.concatenate(valids))
-    flat = x.reshape(-1, x.shape[-1])
-    total, squares = torch.zeros(flat.shape[1], dtype=torch.float64), torch.zeros(flat.shape[1], dtype=torch.float64)
-    for s in range(0, len(flat), 65536):
-        block = flat[s:s + 65536].double()
-        total += block.sum(0)
-        squares += (block * block).sum(0)
-    mean = total / len(flat)
-    std = ((squares - len(flat) * mean * mean) / (len(flat) - 1)).clamp_min(0).sqrt() + 1e-3
-    mean, std = mean.float(), std.float()
+    mean, std = _column_statistics(x.reshape(-1, x.shape[-1]))
+    mean, std = mean.float(), (std + 1e-3).float()
     for s in range(0, len(x), 8192):       # standardised in place: one copy of the features
         x[s:s + 8192] -= mean
         x[s:s + 8192] /= std
     print(f"{len(x)} frames, inputs in {time.time() - t0:.0f} s", flush=True)
     torch.manual_seed(0)
     net = CropChooser(x.shape[-1])
-    per_epoch = max(1, len(x) // 256)
-    opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 1e-3, total_steps=args.epochs * per_epoch)
-    gen = torch.Generator().manual_seed(0)
     net.train()
-    for _ in range(args.epochs):
-        perm = torch.randperm(len(x), generator=gen)
-        for i in range(per_epoch):
-            r = perm[i * 256:(i + 1) * 256]
-            w = torch.softmax(net(x[r], img[r]).masked_fill(~v[r], -1e9), 1)
-            loss = (w * e[r]).sum(1).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
+    _train_expected_error(lambda r: net(x[r], img[r]), net.parameters(), len(x), e, v, args.epochs)
     net.eval()
     print(f"trained in {time.time() - t0:.0f} s")
     for spec in args.eval.split(","):
         f, d, c = _chooser_set(spec)
         with torch.no_grad():
-            s = torch.cat([net((f[i:i + 512] - mean) / std, c[i:i + 512]) for i in range(0, len(f), 512)])
-        pick = s.masked_fill(~torch.from_numpy(d["valid"]), -1e9).argmax(1).numpy()
-        chosen = d["err"][np.arange(len(pick)), pick]
-        diff, half, n = clustered_mean_ci95(chosen - d["err"][:, 0], d["oid"] * 10**6 + d["traj"])
-        print(f"{spec}: first {d['err'][:, 0].mean():.3f} chosen {chosen.mean():.3f} (paired {diff:+.3f} +- "
-              f"{half:.3f}, {n} trajectories), best of {d['err'].shape[1]} {d['err'].min(1).mean():.3f}")
-        print("  " + ", ".join(f"{d['names'][o]} {chosen[d['oid'] == o].mean():.1f}" for o in np.unique(d["oid"])))
+            scores = torch.cat([net((f[i:i + 512] - mean) / std, c[i:i + 512]) for i in range(0, len(f), 512)])
+        _report(spec, d, scores)
 
 
 @functools.lru_cache(maxsize=None)
@@ -286,34 +292,13 @@ def front(args: argparse.Namespace) -> None:
     torch.manual_seed(0)
     net = nn.Sequential(nn.Linear(x.shape[-1], 256), nn.ReLU(), nn.Dropout(0.1), nn.Linear(256, 256), nn.ReLU(),
                         nn.Linear(256, 1))
-    batch = min(256, len(xs))
-    per_epoch = len(xs) // batch
-    opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 1e-3, total_steps=args.epochs * per_epoch)
-    gen = torch.Generator().manual_seed(0)
-    for _ in range(args.epochs):
-        perm = torch.randperm(len(xs), generator=gen)
-        for i in range(per_epoch):
-            r = perm[i * batch:(i + 1) * batch]
-            w = torch.softmax(net(xs[r])[..., 0].masked_fill(~v[r], -1e9), 1)
-            loss = (w * e[r]).sum(1).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
+    _train_expected_error(lambda r: net(xs[r])[..., 0], net.parameters(), len(xs), e, v, args.epochs)
     net.eval()
     print(f"chooser trained, {time.time() - t0:.0f} s")
     for (spec, d, _), c in zip(evals, c_eval):
         f = _features(d, 8, set()) if c is None else _with_front(_features(d, 8, set()), c, 8)
         with torch.no_grad():
-            s = net(torch.from_numpy((f - mean) / std))[..., 0]
-        pick = s.masked_fill(~torch.from_numpy(d["valid"]), -1e9).argmax(1).numpy()
-        chosen = d["err"][np.arange(len(pick)), pick]
-        diff, half, n = clustered_mean_ci95(chosen - d["err"][:, 0], d["oid"] * 10**6 + d["traj"])
-        print(f"{spec}: first {d['err'][:, 0].mean():.3f} chosen {chosen.mean():.3f} (paired {diff:+.3f} +- "
-              f"{half:.3f}, {n} trajectories), best of {d['err'].shape[1]} {d['err'].min(1).mean():.3f}")
-        print("  " + ", ".join(f"{d['names'][o]} {chosen[d['oid'] == o].mean():.1f}" for o in np.unique(d["oid"])))
-
+            _report(spec, d, net(torch.from_numpy((f - mean) / std))[..., 0])
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -20,13 +20,7 @@ import torch
 from vihope.checkpoint import load_model
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import clustered_mean_ci95
-from vihope.train.chooser_fit import chooser_inputs
-
-
-def _scores(model: torch.nn.Module, features: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    with torch.no_grad():
-        return torch.cat([model.mode_chooser.scores(features[s:s + 4096], valid[s:s + 4096])
-                          for s in range(0, len(features), 4096)])
+from vihope.train.chooser_fit import chooser_inputs, chooser_scores
 
 
 def main() -> None:
@@ -48,7 +42,7 @@ def main() -> None:
         root, _, split = item.rpartition(":")
         ds = VisuoTactileDataset(root, split, compute_targets=False, voxel=a.config.voxel)
         inputs = chooser_inputs(a, ds, ca.candidates, ca.cells, ca.extent)
-        sa, sb = _scores(a, inputs.features, inputs.valid), _scores(b, inputs.features, inputs.valid)
+        sa, sb = chooser_scores(ca, inputs), chooser_scores(cb, inputs)
         errors = inputs.errors.double().numpy()
         groups = inputs.object_id.astype(np.int64) * 10**6 + inputs.traj_seed
         rows = np.arange(len(errors))

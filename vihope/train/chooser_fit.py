@@ -33,7 +33,7 @@ from vihope.models.inputs import partial_cloud
 from vihope.models.mode_chooser import ModeChooser, candidate_features, mode_candidates
 from vihope.train.validate import angular_sym_errors, eval_mode
 
-__all__ = ["FEATURE_DTYPES", "ChooserInputs", "chooser_inputs", "fit_mode_chooser", "chosen_errors",
+__all__ = ["FEATURE_DTYPES", "ChooserInputs", "chooser_inputs", "fit_mode_chooser", "chooser_scores", "chosen_errors",
            "with_mode_chooser"]
 
 #: Storage types of :attr:`ChooserInputs.features`, by name (``vihope-chooser fit --feature-dtype``).
@@ -154,11 +154,16 @@ def _column_statistics(rows: torch.Tensor, chunk: int = 65536) -> tuple[torch.Te
 
 
 @torch.no_grad()
+def chooser_scores(chooser: ModeChooser, inputs: ChooserInputs, batch_size: int = 4096) -> torch.Tensor:
+    """``(N, K)`` scores of every frame's candidates (invalid ones ``-inf``), in float32 chunks."""
+    return torch.cat([chooser.scores(inputs.features[s:s + batch_size].float(), inputs.valid[s:s + batch_size])
+                      for s in range(0, len(inputs), batch_size)])
+
+
+@torch.no_grad()
 def chosen_errors(chooser: ModeChooser, inputs: ChooserInputs, batch_size: int = 4096) -> tuple[np.ndarray, np.ndarray]:
     """``(errors (N,) deg of the chosen modes, chosen index (N,))``."""
-    chosen = torch.cat([chooser.scores(inputs.features[s:s + batch_size].float(),
-                                       inputs.valid[s:s + batch_size]).argmax(1)
-                        for s in range(0, len(inputs), batch_size)])
+    chosen = chooser_scores(chooser, inputs, batch_size).argmax(1)
     return inputs.errors[torch.arange(len(inputs)), chosen].double().numpy(), chosen.numpy()
 
 
