@@ -13,7 +13,8 @@ every candidate's features, trained end to end with the same expected-error loss
 direction (every default object has a label side, ``vihope_env/objects/procedural.py``), cross-fitted
 on two halves of the train batches so that the chooser trains on out-of-fold predictions; the chooser
 then gets that cosine ``c`` and ``c`` times each candidate's view direction in its object frame.
-``--no-front`` fits the same chooser without them (the baseline on the same extracts).
+``--no-front`` fits the same chooser without them (the baseline on the same extracts). Session 36 built
+``front`` into the chooser: :mod:`vihope.models.label_side`, ``vihope-chooser fit --label-side``.
 
     python scripts/chooser_cnn_prototype.py faces --train data/vihope_extra960,data/vihope_extra1080 --eval data/vihope_extra1200
     python scripts/chooser_cnn_prototype.py fit --train runs/s34/x960.npz:data/vihope_extra960:train \\
@@ -40,37 +41,17 @@ from chooser_prototype import FRONT_AXES, _features  # noqa: E402
 from vihope.data.dataset import VisuoTactileDataset  # noqa: E402
 from vihope.geometry import quat_to_matrix  # noqa: E402
 from vihope.metrics import clustered_mean_ci95  # noqa: E402
-from vihope.models.point_fusion import project_to_crop  # noqa: E402
+from vihope.models.label_side import LabelSideNet, crop_cnn, label_side_crops  # noqa: E402
 from vihope.train.chooser_fit import _column_statistics  # noqa: E402
 
 
 def crops(ds: VisuoTactileDataset, rows: np.ndarray | None = None) -> torch.Tensor:
     """``(B, 4, S, S)`` uint8: the RGB crop and a mask of the pixels the depth points project to."""
     rows = np.arange(len(ds)) if rows is None else rows
-    rgb = ds.data["rgb_crop"][rows]
-    size = rgb.shape[1]
-    mask = torch.zeros(len(rows), size, size, dtype=torch.uint8)
-    for s in range(0, len(rows), 1024):
-        r = rows[s:s + 1024]
-        g = project_to_crop(ds.data["depth_points"][r].float(), ds.data["K"][r].float(), ds.data["crop_box"][r])
-        ij = ((g + 1) / 2 * size).long().clamp(0, size - 1)
-        valid = torch.arange(g.shape[1])[None] < ds.data["depth_count"][r][:, None]
-        b = torch.arange(len(r))[:, None].expand_as(valid)
-        mask[s:s + len(r)][b[valid], ij[..., 1][valid], ij[..., 0][valid]] = 255
-    return torch.cat([rgb.permute(0, 3, 1, 2), mask[:, None]], 1).contiguous()
+    return label_side_crops({k: ds.data[k][rows] for k in ("rgb_crop", "depth_points", "depth_count", "K", "crop_box")})
 
 
-def crop_cnn(width: int, out: int) -> nn.Sequential:
-    """Four stride-2 conv + batch-norm + ReLU blocks, global average pool, a linear map to ``out``."""
-    def block(a: int, b: int, k: int) -> list[nn.Module]:
-        return [nn.Conv2d(a, b, k, 2, k // 2), nn.BatchNorm2d(b), nn.ReLU()]
-    w = width
-    return nn.Sequential(*block(4, w, 5), *block(w, 2 * w, 3), *block(2 * w, 2 * w, 3), *block(2 * w, 4 * w, 3),
-                         nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(4 * w, out))
-
-
-def _as_input(img: torch.Tensor) -> torch.Tensor:
-    return img.float() / 255.0 - 0.5
+_as_input = LabelSideNet.as_input
 
 
 def _face_set(root: str, split: str, name: str, front: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -137,6 +137,14 @@ done
 cp assets/checkpoints/vihope_default.pt $R/vihope_r21.pt
 vihope-chooser fit --checkpoint $R/vihope_r21.pt --out assets/checkpoints/vihope_default.pt --epochs 20 --seed 0 \
              --data data/vihope_extra960,data/vihope_extra1080,data/vihope_extra1320,data/vihope_extra1440,data/vihope_extra1560,data/vihope_extra1680,data/vihope_extra1800,data/vihope_extra1920
+# release 24 (session 36): release 22's heads with a chooser that also reads the label side from two crop CNNs
+# (vihope/models/label_side.py), four MLPs (seeds 0-3) on the same inputs, their scores averaged
+cp assets/checkpoints/vihope_default.pt $R/vihope_r22.pt
+extras=data/vihope_extra960,data/vihope_extra1080,data/vihope_extra1320,data/vihope_extra1440,data/vihope_extra1560,data/vihope_extra1680,data/vihope_extra1800,data/vihope_extra1920
+vihope-chooser fit --checkpoint $R/vihope_r22.pt --out $R/vihope_r24_s0.pt --epochs 20 --seed 0 --label-side --data $extras
+python scripts/chooser_seeds.py --checkpoint $R/vihope_r24_s0.pt --seeds 1,2,3 --data $extras --out-dir $R/vihope_r24_seeds \
+             --eval data/vihope_default:val
+vihope-chooser merge --out assets/checkpoints/vihope_default.pt $R/vihope_r24_s0.pt $R/vihope_r24_seeds/seed{1,2,3}.pt
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "chooser_prototype.py"
 
@@ -71,3 +72,40 @@ def test_chooser_pair_scores_two_choosers_and_their_mean(synthetic_root, tiny_gr
     assert "b - a: +0.000 +- 0.000" in same.stdout and re.search(r"a ([\d.]+) deg, b \1, pair \1", same.stdout)
     plain = _run("--a", str(tiny_grid_checkpoint), "--b", str(outs[1]), "--eval", f"{synthetic_root}:val", script=script)
     assert plain.returncode != 0 and "holds no mode chooser" in plain.stderr
+
+
+def test_pair_and_seed_scripts_take_a_label_side_chooser_and_refit_seeds(synthetic_root, tiny_grid_checkpoint,
+                                                                         tmp_path):
+    from vihope.checkpoint import load_model
+    from vihope.cli.chooser import main as chooser_main
+
+    common = ["--checkpoint", str(tiny_grid_checkpoint), "--data", str(synthetic_root), "--cells", "2", "--extent",
+              "0.15", "--epochs", "1", "--batch-size", "4", "--threads", "1"]
+    plain, side = tmp_path / "plain.pt", tmp_path / "side.pt"
+    assert chooser_main(["fit", *common, "--out", str(plain)]) == 0
+    assert chooser_main(["fit", *common, "--out", str(side), "--label-side", "--label-side-epochs", "1"]) == 0
+    done = _run("--a", str(plain), "--b", str(side), "--eval", f"{synthetic_root}:val",
+                script=SCRIPT.with_name("chooser_pair.py"))
+    assert done.returncode == 0 and "b per object: box" in done.stdout, done.stderr[-2000:]
+    four = tmp_path / "four.pt"                        # more candidates: the 3-candidate one sees the first three
+    assert chooser_main(["fit", *common, "--out", str(four), "--candidates", "4"]) == 0
+    done = _run("--a", str(plain), "--b", str(four), "--eval", f"{synthetic_root}:val",
+                script=SCRIPT.with_name("chooser_pair.py"))
+    assert done.returncode == 0 and re.search(r"b - a: [+-][\d.]+ \+- [\d.]+ deg", done.stdout), done.stderr[-2000:]
+    seeds = SCRIPT.with_name("chooser_seeds.py")
+    args = ["--data", str(synthetic_root), "--seeds", "1", "--epochs", "1", "--batch-size", "4", "--out-dir",
+            str(tmp_path / "seeds"), "--eval", f"{synthetic_root}:val"]
+    done = _run("--checkpoint", str(plain), *args, script=seeds)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert re.search(r"seed 1: [\d.]+ deg;.*\n.*all \(mean score\): [\d.]+ deg;", done.stdout), done.stdout
+    assert load_model(tmp_path / "seeds" / "seed1.pt")[3]["mode_chooser"]["seed"] == 1
+    done = _run("--checkpoint", str(side), "--baseline", str(plain), *args, script=seeds)   # CNNs shared, MLPs refit
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert re.search(r"all \(mean score\): [\d.]+ deg; against the checkpoint's [+-][\d.]+ \+- [\d.]+; against the "
+                     r"baseline's", done.stdout), done.stdout
+    refit = load_model(tmp_path / "seeds" / "seed1.pt")[0].mode_chooser
+    original = load_model(side)[0].mode_chooser
+    assert all(torch.equal(a, b) for a, b in zip(refit.label_side.state_dict().values(),
+                                                 original.label_side.state_dict().values()))
+    refused = _run("--checkpoint", str(plain), "--baseline", str(side), *args, script=seeds)
+    assert refused.returncode != 0 and "--baseline needs a chooser without CNNs" in refused.stderr

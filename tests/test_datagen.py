@@ -43,6 +43,29 @@ def test_generate_resume_and_determinism(tmp_path):
             assert np.array_equal(a[k], b[k]), k
 
 
+def test_objects_carry_their_label_sides_and_older_folders_get_them_back(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from vihope.data.library import ObjectLibrary
+    from vihope.data.manifest import OBJECTS_NAME, read_objects, write_objects
+    from vihope_env.objects import default_object_names, load_object
+
+    root = tmp_path / "ds"
+    generate_dataset(root, CFG, workers=1, progress=False)
+    expected = np.array([load_object(n).label_axis for n in default_object_names()], np.float32)
+    assert np.allclose(ObjectLibrary.load(root).label_axes.numpy(), expected)
+    names, objs = read_objects(root / OBJECTS_NAME)            # a folder written before session 36
+    write_objects(root / OBJECTS_NAME, names, [SimpleNamespace(**{**o, "label_axis": None}) for o in objs])
+    assert float(ObjectLibrary.load(root).label_axes.abs().sum()) == 0.0
+    script = Path(__file__).resolve().parents[1] / "scripts" / "add_label_axes.py"
+    done = subprocess.run([sys.executable, str(script), str(root)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and f"{len(names)} label axes" in done.stdout, done.stderr[-2000:]
+    assert np.allclose(ObjectLibrary.load(root).label_axes.numpy(), expected)
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="unknown"):
         GeneratorConfig(objects=("teapot",))

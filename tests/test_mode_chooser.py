@@ -205,3 +205,48 @@ def test_heads_give_the_grid_probabilities_they_decode():
         assert torch.allclose(single(f, mu, sigma, probabilities=True)[1].sum(1), torch.ones(5, dtype=torch.float64))
     with pytest.raises(ValueError, match="needs grid \\('bins'\\) heads"):
         PoseHeads(12, (16,))(f, mu, sigma, probabilities=True)
+
+
+def test_merged_choosers_average_their_scores_and_refuse_strangers(synthetic_root, grid_model, capsys):
+    from vihope.cli.chooser import main as chooser_main
+    from vihope.models.mode_chooser import merge_choosers
+
+    path, out = grid_model
+    model, mc, _, _ = load_model(path)
+    val = VisuoTactileDataset(synthetic_root, "val", compute_targets=False, voxel=mc.voxel)
+    inputs = chooser_inputs(model, val, candidates=3, cells=2, extent=0.15, batch_size=16)
+    a, _ = fit_mode_chooser(inputs, cells=2, candidates=3, extent=0.15, epochs=1, batch_size=4, seed=1)
+    b, _ = fit_mode_chooser(inputs, cells=2, candidates=3, extent=0.15, epochs=1, batch_size=4, seed=2)
+    merged = merge_choosers([a, b])
+    assert merged.members == 2
+    with torch.no_grad():
+        sa, sb, sm = (c.scores(inputs.features, inputs.valid) for c in (a, b, merged))
+    valid = inputs.valid
+    assert torch.allclose(sm[valid], (sa[valid] + sb[valid]) / 2, atol=1e-5) and torch.all(torch.isinf(sm[~valid]))
+    assert merge_choosers([merged, a]).members == 3
+    sub = ChooserInputs(inputs.features[:8], inputs.errors[:8], inputs.valid[:8], inputs.object_id[:8],
+                        inputs.traj_seed[:8])
+    other, _ = fit_mode_chooser(sub, cells=2, candidates=3, extent=0.15, epochs=1, batch_size=4, seed=1)
+    with pytest.raises(ValueError, match="standardises its features otherwise"):
+        merge_choosers([a, other])
+    with pytest.raises(ValueError, match="cells, candidates, extent"):
+        merge_choosers([a, ModeChooser(1, 3, 0.15)])
+    with pytest.raises(ValueError, match="mode_chooser_members"):
+        ModelConfig(rotation_representation="bins", mode_chooser_members=2)
+    # the CLI: one checkpoint whose eval forward picks the merged scores' best candidate
+    files = []
+    for name, chooser in (("a", a), ("b", b)):
+        save_checkpoint(out / f"m_{name}.pt", with_mode_chooser(load_model_payload(path), chooser))
+        files.append(str(out / f"m_{name}.pt"))
+    assert chooser_main(["merge", "--out", str(out / "merged.pt"), *files]) == 0
+    merged_model, mmc, _, meta = load_model(out / "merged.pt")
+    assert mmc.mode_chooser_members == 2 and meta["mode_chooser"]["members"] == files
+    with torch.no_grad():
+        picked = merged_model(val.batch(np.arange(len(val))))["rotation_mode"]
+    assert torch.equal(picked, sm.argmax(1))
+    stranger = load_model_payload(out / "m_b.pt")
+    key = next(k for k in stranger["state_dict"] if not k.startswith("mode_chooser."))
+    stranger["state_dict"][key] = stranger["state_dict"][key] + 1
+    save_checkpoint(out / "stranger.pt", stranger)
+    assert chooser_main(["merge", "--out", str(out / "x.pt"), files[0], str(out / "stranger.pt")]) == 2
+    assert "another network" in capsys.readouterr().err

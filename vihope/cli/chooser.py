@@ -1,4 +1,4 @@
-"""``vihope-chooser fit``: train a rotation-mode chooser (:mod:`vihope.models.mode_chooser`) on a grid-head checkpoint.
+"""``vihope-chooser fit | merge``: train a rotation-mode chooser (:mod:`vihope.models.mode_chooser`) on grid heads.
 
 Example (release 22's chooser; README, "Choosing among the rotation modes")::
 
@@ -7,8 +7,15 @@ Example (release 22's chooser; README, "Choosing among the rotation modes")::
 
 ``--data``: datasets whose ``--split`` (default train) the heads never saw; ``--eval``: ``root:split``
 pairs scored after training (first mode against the chosen one, paired over trajectories, per object).
+``--label-side``: the chooser also reads which way the label side faces from crop CNNs cross-fitted
+on the same frames first (:mod:`vihope.models.label_side`, :mod:`vihope.train.label_side_fit`; the
+``--data`` folders must give label axes: ``scripts/add_label_axes.py`` adds them to older ones).
 The written checkpoint is the input's with the chooser added (``ModelConfig.mode_chooser``); its
 metadata records the command, the data and the scores.
+
+``vihope-chooser merge --out F A.pt B.pt ...``: one chooser averaging the scores of the given
+checkpoints' choosers (``ModelConfig.mode_chooser_members``); they must share the heads, the grid, the
+input standardisation and the label-side CNNs, as refits under other seeds do (``scripts/chooser_seeds.py``).
 """
 
 from __future__ import annotations
@@ -24,8 +31,11 @@ from vihope.checkpoint import load_model, load_model_payload, resolve_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import clustered_mean_ci95
 from vihope.models.config import MAX_COLOR_GRID
+from vihope.models.label_side import LabelSideNet
+from vihope.models.mode_chooser import merge_choosers
 from vihope.train.chooser_fit import (FEATURE_DTYPES, ChooserInputs, chooser_inputs, chosen_errors, fit_mode_chooser,
                                       with_mode_chooser)
+from vihope.train.label_side_fit import cross_fit_label_side, label_side_data, label_side_inputs, with_label_side
 
 __all__ = ["main", "build_parser"]
 
@@ -49,16 +59,48 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--feature-dtype", choices=sorted(FEATURE_DTYPES), default="float32",
                    help="storage of the training features (float16: half the memory, for many batches)")
+    f.add_argument("--label-side", action="store_true",
+                   help="add the label-side crop CNNs (cross-fitted on --data first) to the chooser")
+    f.add_argument("--label-side-epochs", type=int, default=5, help="epochs of each label-side CNN")
     f.add_argument("--threads", type=int, default=2, help="torch threads (a process-wide setting)")
+    m = sub.add_parser("merge", help="one checkpoint whose chooser averages the scores of several choosers' MLPs")
+    m.add_argument("checkpoints", nargs="+", help="checkpoints with choosers on the same heads, fitted on the same "
+                                                  "inputs under different seeds (scripts/chooser_seeds.py)")
+    m.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
     return p
 
 
+def _dataset(model: torch.nn.Module, spec: tuple[str, str]) -> VisuoTactileDataset:
+    return VisuoTactileDataset(spec[0], spec[1], compute_targets=False, voxel=model.config.voxel)
+
+
 def _inputs(model: torch.nn.Module, spec: tuple[str, str], args: argparse.Namespace,
-            dtype: torch.dtype = torch.float32) -> ChooserInputs:
-    root, split = spec
-    ds = VisuoTactileDataset(root, split, compute_targets=False, voxel=model.config.voxel)
-    return chooser_inputs(model, ds, args.candidates, args.cells, args.extent, progress=True,
-                          feature_dtype=dtype)
+            dtype: torch.dtype = torch.float32, label_side: LabelSideNet | None = None) -> ChooserInputs:
+    """The chooser inputs of ``spec``'s frames (with ``label_side``'s columns when given)."""
+    ds = _dataset(model, spec)
+    inputs = chooser_inputs(model, ds, args.candidates, args.cells, args.extent, progress=True, feature_dtype=dtype)
+    return inputs if label_side is None else label_side_inputs(inputs, label_side, ds, args.cells)
+
+
+def _label_side_training(model: torch.nn.Module, roots: list[str], args: argparse.Namespace, dtype: torch.dtype
+                         ) -> tuple[ChooserInputs, LabelSideNet, list[dict]]:
+    """Cross-fit the label-side CNNs on ``roots``, then their chooser inputs with the out-of-fold columns."""
+    parts = [label_side_data(_dataset(model, (r, args.split))) for r in roots]
+    crops = torch.cat([p[0] for p in parts])
+    cos, known = torch.cat([p[1] for p in parts]), torch.cat([p[2] for p in parts])
+    traj = np.concatenate([p[3] for p in parts])
+    sizes = [len(p[1]) for p in parts]
+    del parts
+    net, out_of_fold, history = cross_fit_label_side(crops, cos, known, traj, args.label_side_epochs, args.seed,
+                                                     progress=True)
+    del crops
+    sign = (torch.sign(out_of_fold) == torch.sign(cos))[known].float().mean().item()
+    print(f"label side: sign of c right on {sign:.1%} of {int(known.sum())} training frames (out of fold)")
+    starts = np.cumsum([0] + sizes)
+    train = ChooserInputs.concat([with_label_side(_inputs(model, (r, args.split), args, dtype),
+                                                  out_of_fold[starts[i]:starts[i + 1]], args.cells)
+                                  for i, r in enumerate(roots)])
+    return train, net, history
 
 
 def _pairs(text: str) -> list[tuple[str, str]]:
@@ -87,9 +129,40 @@ def _score(name: str, chooser, inputs: ChooserInputs, names: list[str]) -> dict:
             "paired_deg": float(diff), "paired_ci95_deg": float(half), "per_object": per}
 
 
+def _merge(args: argparse.Namespace, command: str) -> dict:
+    """The first checkpoint's payload with the merged chooser (every other tensor must be the same in all)."""
+    paths = [resolve_checkpoint(c) for c in args.checkpoints]
+    payloads = [load_model_payload(p) for p in paths]
+    first = payloads[0]
+    for path, payload in zip(paths[1:], payloads[1:]):
+        heads = {k: v for k, v in payload["state_dict"].items() if not k.startswith("mode_chooser.")}
+        mine = {k: v for k, v in first["state_dict"].items() if not k.startswith("mode_chooser.")}
+        if heads.keys() != mine.keys() or not all(torch.equal(heads[k], mine[k]) for k in heads):
+            raise ValueError(f"{path} holds another network than {paths[0]}: merge choosers fitted on the same heads")
+    choosers = []
+    for path in paths:
+        chooser = load_model(path)[0].mode_chooser
+        if chooser is None:
+            raise ValueError(f"{path} holds no mode chooser (ModelConfig.mode_chooser = 0)")
+        choosers.append(chooser)
+    merged = merge_choosers(choosers)
+    return with_mode_chooser(first, merged, {
+        "command": command, "members": [str(p) for p in paths],
+        "member_metadata": [p.get("metadata", {}).get("mode_chooser", {}) for p in payloads]})
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     command = " ".join(["vihope-chooser", *(argv if argv is not None else sys.argv[1:])])
+    if args.command == "merge":
+        try:
+            payload = _merge(args, command)
+        except (ValueError, FileNotFoundError) as e:
+            print(f"vihope-chooser: {e}", file=sys.stderr)
+            return 2
+        save_checkpoint(args.out, payload)
+        print(f"wrote {args.out}: a chooser of {payload['model_config']['mode_chooser_members']} MLPs")
+        return 0
     try:
         torch.set_num_threads(args.threads)
         path = resolve_checkpoint(args.checkpoint)
@@ -100,16 +173,23 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--data names no dataset folder")
         t0 = time.perf_counter()
         dtype = FEATURE_DTYPES[args.feature_dtype]   # the training features' storage; --eval is scored in float32
-        train = ChooserInputs.concat([_inputs(model, (r, args.split), args, dtype) for r in roots])
+        label_side, side_history = None, []
+        if args.label_side:
+            train, label_side, side_history = _label_side_training(model, roots, args, dtype)
+        else:
+            train = ChooserInputs.concat([_inputs(model, (r, args.split), args, dtype) for r in roots])
         chooser, history = fit_mode_chooser(train, args.cells, args.candidates, args.extent, args.epochs,
-                                            batch_size=args.batch_size, seed=args.seed, progress=True)
+                                            batch_size=args.batch_size, seed=args.seed, progress=True,
+                                            label_side=label_side)
         seconds = time.perf_counter() - t0
         del train
         names = list(meta.get("object_names", []))
-        scores = {f"{r}:{s}": _score(f"{r}:{s}", chooser, _inputs(model, (r, s), args), names) for r, s in evals}
+        scores = {f"{r}:{s}": _score(f"{r}:{s}", chooser, _inputs(model, (r, s), args, label_side=chooser.label_side),
+                                     names) for r, s in evals}
         payload = with_mode_chooser(load_model_payload(path), chooser, {
             "command": command, "checkpoint": str(path), "data": roots, "split": args.split, "epochs": args.epochs,
-            "feature_dtype": args.feature_dtype, "seed": args.seed, "seconds": round(seconds, 1), "history": history,
+            "feature_dtype": args.feature_dtype, "seed": args.seed, "label_side": side_history,
+            "seconds": round(seconds, 1), "history": history,
             "scores": scores})
     except (ValueError, FileNotFoundError) as e:
         print(f"vihope-chooser: {e}", file=sys.stderr)

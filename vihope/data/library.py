@@ -45,6 +45,8 @@ class ObjectLibrary:
             without symmetry or near-symmetric ones, whose flips are real errors).
         symmetry_axis: ``(O, 3)`` float32 unit axis of a continuous symmetry (zeros where none).
         has_symmetry_axis: ``(O,)`` bool, a continuous axis is used in the loss.
+        label_axes: ``(O, 3)`` float32 unit object-frame normal of each object's label side
+            (:func:`vihope.data.manifest.write_objects`; zeros where the folder gives none).
     """
 
     names: tuple[str, ...]
@@ -55,6 +57,7 @@ class ObjectLibrary:
     symmetry_rotations: torch.Tensor
     symmetry_axis: torch.Tensor
     has_symmetry_axis: torch.Tensor
+    label_axes: torch.Tensor
 
     @staticmethod
     def load(root: str | os.PathLike, max_target_points: int | None = None) -> "ObjectLibrary":
@@ -74,7 +77,7 @@ class ObjectLibrary:
     @staticmethod
     def from_arrays(names: list[str], symmetries: tuple[Symmetry, ...], objs: list[dict[str, np.ndarray]],
                     max_target_points: int | None = None) -> "ObjectLibrary":
-        """Build from ``[{surface_points, interior_points, model_points}]`` per object."""
+        """Build from ``[{surface_points, interior_points, model_points[, label_axis]}]`` per object."""
         targets = []
         for o in objs:
             t = np.concatenate([o["surface_points"], o["interior_points"]], axis=0).astype(np.float32)
@@ -85,8 +88,12 @@ class ObjectLibrary:
         model = np.stack([_even_subset(np.asarray(o["model_points"], np.float32), m) for o in objs])
         add_s = torch.tensor([s.is_symmetric and not s.near_symmetric for s in symmetries], dtype=torch.bool)
         rots, axis, has_axis = _symmetry_tables(symmetries)
+        labels = np.zeros((len(objs), 3), np.float32)
+        for i, o in enumerate(objs):
+            if o.get("label_axis") is not None:
+                labels[i] = o["label_axis"]
         return ObjectLibrary(tuple(names), tuple(symmetries), torch.from_numpy(padded), torch.from_numpy(model), add_s,
-                             rots, axis, has_axis)
+                             rots, axis, has_axis, torch.from_numpy(labels))
 
     def __len__(self) -> int:
         return len(self.names)

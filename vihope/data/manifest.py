@@ -86,7 +86,10 @@ def write_objects(path: str | os.PathLike, object_names: Sequence[str], samples:
 
     Args:
         samples: one object per name with attributes ``surface_points (Ns,3)``,
-            ``interior_points (Ni,3)`` and ``model_points (M,3)`` (e.g. ``vihope_env`` ObjectSamples).
+            ``interior_points (Ni,3)`` and ``model_points (M,3)`` (e.g. ``vihope_env`` ObjectSamples),
+            and optionally ``label_axis`` (3,): the object-frame normal of its label side (the side
+            whose colour tells a near-symmetric object's faces apart; None where it has none),
+            the target of :mod:`vihope.models.label_side`.
     """
     if len(samples) != len(object_names):
         raise ValueError(f"need one samples object per object name: {len(object_names)} names, {len(samples)} samples")
@@ -97,18 +100,31 @@ def write_objects(path: str | os.PathLike, object_names: Sequence[str], samples:
             if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] == 0:
                 raise ValueError(f"{object_names[i]}: {attr} must have shape (N>0, 3), got {a.shape}")
             arrays[f"{attr}_{i}"] = a
+        axis = getattr(s, "label_axis", None)
+        if axis is not None:
+            arrays[f"label_axis_{i}"] = _unit_label_axis(object_names[i], axis)
     write_atomic(path, lambda f: np.savez_compressed(f, **arrays))
 
 
+def _unit_label_axis(name: str, axis: object) -> np.ndarray:
+    a = np.asarray(axis, dtype=np.float64)
+    norm = float(np.linalg.norm(a)) if a.shape == (3,) and np.all(np.isfinite(a)) else 0.0
+    if norm < 1e-9:
+        raise ValueError(f"{name}: label_axis must be a finite non-zero (3,) vector or None, got {axis!r}")
+    return (a / norm).astype(np.float32)
+
+
 def read_objects(path: str | os.PathLike) -> tuple[list[str], list[dict[str, np.ndarray]]]:
-    """Inverse of :func:`write_objects`: ``(names, [{surface_points, interior_points, model_points}])``."""
+    """Inverse of :func:`write_objects`: ``(names, [{surface_points, interior_points, model_points,
+    label_axis}])``; ``label_axis`` is ``(3,)`` or None (not written, or a folder older than it)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"object library {path} does not exist")
     try:
         with np.load(path, allow_pickle=False) as z:
             names = [str(n) for n in z["object_names"]]
-            objs = [{a: z[f"{a}_{i}"] for a in ("surface_points", "interior_points", "model_points")}
+            objs = [{**{a: z[f"{a}_{i}"] for a in ("surface_points", "interior_points", "model_points")},
+                     "label_axis": z[f"label_axis_{i}"] if f"label_axis_{i}" in z.files else None}
                     for i in range(len(names))]
     except Exception as e:  # zip/npz errors come in many types
         raise ValueError(f"object library {path} is truncated or corrupted ({type(e).__name__}: {e})") from e

@@ -41,6 +41,7 @@ class SyntheticObject:
     surface_normals: np.ndarray
     interior_points: np.ndarray
     model_points: np.ndarray
+    label_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)   # the red side (:func:`render_frame`)
 
 
 def synthetic_objects(seed: int = 0, n_surface: int = 4000, n_interior: int = 8000) -> list[SyntheticObject]:

@@ -90,6 +90,9 @@ class ModelConfig:
             :mod:`vihope.models.mode_chooser`, not in the paper).
         mode_chooser_candidates: modes the chooser considers (2..8).
         mode_chooser_extent: half side (m) of the chooser's object-frame grid (0.01..1).
+        mode_chooser_label_side: the chooser also reads which way the label side faces from a crop
+            CNN (:mod:`vihope.models.label_side`; needs ``mode_chooser > 0``).
+        mode_chooser_members: MLPs whose scores the chooser averages (1..16; ``vihope-chooser merge``).
         point_feature_dim: per-point feature width of the point baselines.
         point_samples: points of the partial cloud the point baselines embed (evenly spaced over
             the valid points, so inference is deterministic).
@@ -122,6 +125,8 @@ class ModelConfig:
     mode_chooser: int = 0
     mode_chooser_candidates: int = 3
     mode_chooser_extent: float = 0.12
+    mode_chooser_label_side: bool = False
+    mode_chooser_members: int = 1
     point_feature_dim: int = 128
     point_samples: int = 256
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
@@ -183,6 +188,16 @@ class ModelConfig:
                              f"points: it needs kind 'vihope', rotation_representation 'bins' and depth points, got kind "
                              f"{self.kind!r}, rotation_representation {self.rotation_representation!r}, "
                              f"no_point_cloud={self.no_point_cloud}")
+        if not isinstance(self.mode_chooser_label_side, bool):
+            raise ValueError(f"ModelConfig.mode_chooser_label_side must be True or False, "
+                             f"got {self.mode_chooser_label_side!r}")
+        if self.mode_chooser_label_side and not self.mode_chooser:
+            raise ValueError("ModelConfig.mode_chooser_label_side adds a crop CNN to the mode chooser: it needs "
+                             "mode_chooser > 0")
+        _positive_int("mode_chooser_members", self.mode_chooser_members, 1, 16)
+        if self.mode_chooser_members > 1 and not self.mode_chooser:
+            raise ValueError("ModelConfig.mode_chooser_members > 1 averages a mode chooser's MLPs: it needs "
+                             "mode_chooser > 0")
         _positive_int("latent_dim", self.latent_dim)
         _positive_int("image_feature_dim", self.image_feature_dim)
         _positive_int("gan_hidden", self.gan_hidden)

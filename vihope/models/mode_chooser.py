@@ -33,10 +33,12 @@ import torch
 from torch import nn
 
 from vihope.models.color_grid import binned_colors
+from vihope.models.label_side import LABEL_SIDE_COLUMNS, LabelSideNet, label_side_columns
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.models.rotation_modes import top_modes
 
-__all__ = ["CHOOSER_HIDDEN", "chooser_feature_dim", "candidate_features", "mode_candidates", "ModeChooser"]
+__all__ = ["CHOOSER_HIDDEN", "chooser_feature_dim", "candidate_features", "mode_candidates", "ModeChooser",
+           "merge_choosers"]
 
 #: Hidden widths of the chooser's MLP.
 CHOOSER_HIDDEN = (256, 256)
@@ -87,39 +89,100 @@ class ModeChooser(nn.Module):
         candidates: ``K``, modes considered (>= 2).
         extent: half side (m) of the object-frame grid; the largest object's half length or a bit more.
         dropout: after the first hidden layer, in training.
+        label_side: with a :class:`~vihope.models.label_side.LabelSideNet` on the crop, whose label-side
+            cosine adds :data:`~vihope.models.label_side.LABEL_SIDE_COLUMNS` features
+            (:func:`~vihope.models.label_side.label_side_columns`); :meth:`forward` then needs ``crops``.
+        members: MLPs whose scores are averaged (``net``, then ``extra_nets``; fitted under different
+            seeds on the same inputs and joined by :func:`merge_choosers`).
 
     ``input_mean`` / ``input_std`` (buffers, ``(F,)``) standardise the features; :mod:`vihope.train.chooser_fit`
     sets them from the training features.
     """
 
-    def __init__(self, cells: int, candidates: int, extent: float, dropout: float = 0.1) -> None:
+    def __init__(self, cells: int, candidates: int, extent: float, dropout: float = 0.1,
+                 label_side: bool = False, members: int = 1) -> None:
         super().__init__()
         self.cells, self.candidates, self.extent = int(cells), int(candidates), float(extent)
-        dim = chooser_feature_dim(self.cells)
+        self.label_side = LabelSideNet() if label_side else None
+        dim = self.feature_dim
         self.register_buffer("input_mean", torch.zeros(dim))
         self.register_buffer("input_std", torch.ones(dim))
+        if isinstance(members, bool) or not isinstance(members, int) or members < 1:
+            raise ValueError(f"ModeChooser members must be a positive integer, got {members!r}")
         h1, h2 = CHOOSER_HIDDEN
-        self.net = nn.Sequential(nn.Linear(dim, h1), nn.ReLU(), nn.Dropout(dropout), nn.Linear(h1, h2), nn.ReLU(),
+
+        def mlp() -> nn.Sequential:
+            return nn.Sequential(nn.Linear(dim, h1), nn.ReLU(), nn.Dropout(dropout), nn.Linear(h1, h2), nn.ReLU(),
                                  nn.Linear(h2, 1))
+        self.net = mlp()
+        self.extra_nets = nn.ModuleList([mlp() for _ in range(members - 1)])
+
+    @property
+    def members(self) -> int:
+        """MLPs whose scores :meth:`scores` averages."""
+        return 1 + len(self.extra_nets)
 
     @property
     def feature_dim(self) -> int:
-        return chooser_feature_dim(self.cells)
+        """``F`` of :meth:`scores`: :func:`chooser_feature_dim`, plus the label-side columns when on."""
+        return chooser_feature_dim(self.cells) + (LABEL_SIDE_COLUMNS if self.label_side is not None else 0)
 
     def scores(self, features: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """``(B, K)`` scores of ``(B, K, F)`` candidate features; invalid candidates ``-inf``."""
         if features.ndim != 3 or features.shape[2] != self.feature_dim or valid.shape != features.shape[:2]:
             raise ValueError(f"ModeChooser.scores expects (B, K, {self.feature_dim}) features and (B, K) valid, got "
                              f"{tuple(features.shape)} and {tuple(valid.shape)}")
-        s = self.net((features - self.input_mean) / self.input_std)[..., 0]
-        return s.masked_fill(~valid, float("-inf"))
+        x = (features - self.input_mean) / self.input_std
+        s = self.net(x)[..., 0]
+        for net in self.extra_nets:
+            s = s + net(x)[..., 0]
+        return (s / self.members).masked_fill(~valid, float("-inf"))
 
     @torch.no_grad()
     def forward(self, probs: torch.Tensor, bins: int, position: torch.Tensor, points: torch.Tensor,
-                visible: torch.Tensor, colors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(quaternion (B, 4) wxyz w >= 0, chosen mode index (B,))`` for ``(B, N)`` grid probabilities."""
+                visible: torch.Tensor, colors: torch.Tensor, crops: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(quaternion (B, 4) wxyz w >= 0, chosen mode index (B,))`` for ``(B, N)`` grid probabilities
+        (``crops``: :func:`~vihope.models.label_side.label_side_crops` of the batch, with ``label_side``)."""
         modes, desc, valid = mode_candidates(probs, bins, self.candidates)
         feats = candidate_features(modes, desc, position, points, visible, colors, self.cells, self.extent)
+        if self.label_side is not None:
+            if crops is None:
+                raise ValueError("this ModeChooser has a label-side CNN: pass crops (label_side_crops of the batch)")
+            feats = label_side_columns(feats, self.label_side(crops), self.cells)
         chosen = self.scores(feats, valid).argmax(dim=1)
         q = modes[torch.arange(len(chosen), device=modes.device), chosen]
         return torch.where(q[:, :1] < 0, -q, q).to(position.dtype), chosen
+
+
+def merge_choosers(choosers: "list[ModeChooser]") -> ModeChooser:
+    """One chooser averaging the scores of ``choosers``' MLPs (each chooser's members, in order).
+
+    They must share the grid, candidates, input standardisation and label-side CNNs (choosers fitted
+    under different seeds on the same inputs: ``scripts/chooser_seeds.py``); else ``ValueError``."""
+    if not choosers:
+        raise ValueError("merge_choosers needs at least one chooser")
+    first = choosers[0]
+    for i, c in enumerate(choosers[1:], 1):
+        if (c.cells, c.candidates, c.extent) != (first.cells, first.candidates, first.extent):
+            raise ValueError(f"chooser {i} has cells, candidates, extent {(c.cells, c.candidates, c.extent)}, chooser "
+                             f"0 {(first.cells, first.candidates, first.extent)}")
+        if (c.label_side is None) != (first.label_side is None) or (c.label_side is not None and not all(
+                torch.equal(a, b) for a, b in zip(c.label_side.state_dict().values(),
+                                                  first.label_side.state_dict().values()))):
+            raise ValueError(f"chooser {i} has other label-side CNNs than chooser 0; merge choosers fitted on the same "
+                             "label-side cosines")
+        if not (torch.allclose(c.input_mean, first.input_mean, rtol=1e-5, atol=1e-6)
+                and torch.allclose(c.input_std, first.input_std, rtol=1e-5, atol=1e-6)):
+            raise ValueError(f"chooser {i} standardises its features otherwise than chooser 0: merge choosers "
+                             "fitted on the same inputs")
+    nets = [n for c in choosers for n in (c.net, *c.extra_nets)]
+    merged = ModeChooser(first.cells, first.candidates, first.extent, label_side=first.label_side is not None,
+                         members=len(nets))
+    merged.input_mean.copy_(first.input_mean)
+    merged.input_std.copy_(first.input_std)
+    if first.label_side is not None:
+        merged.label_side.load_state_dict(first.label_side.state_dict())
+    for target, source in zip((merged.net, *merged.extra_nets), nets):
+        target.load_state_dict(source.state_dict())
+    return merged.eval()

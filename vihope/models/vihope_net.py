@@ -28,6 +28,7 @@ from vihope.models.inputs import image_tensor, partial_cloud
 from vihope.models.rotation import rotation_6d_to_matrix
 from vihope.models.surface_features import surface_feature, surface_feature_dim
 from vihope.models.head_ensemble import build_pose_heads
+from vihope.models.label_side import label_side_crops
 from vihope.models.mode_chooser import ModeChooser
 from vihope.models.pose_heads import head_outputs, mlp
 
@@ -63,8 +64,9 @@ class ViHOPENet(nn.Module):
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
         self.heads = build_pose_heads(2 * lat + f_dim + 4 + surface_feature_dim(config.surface_grid)
                                       + color_grid_dim(config.color_grid), config)
-        self.mode_chooser = ModeChooser(config.mode_chooser, config.mode_chooser_candidates,
-                                        config.mode_chooser_extent) if config.mode_chooser else None
+        self.mode_chooser = ModeChooser(config.mode_chooser, config.mode_chooser_candidates, config.mode_chooser_extent,
+                                        label_side=config.mode_chooser_label_side,
+                                        members=config.mode_chooser_members) if config.mode_chooser else None
 
     def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""
@@ -95,6 +97,8 @@ class ViHOPENet(nn.Module):
             extra["surface"] = surface_feature(batch, cloud, cfg.surface_grid)
         if choosing:
             extra.update(visible_points=seen[0], visible=seen[1], visible_colors=seen[3])
+            if cfg.mode_chooser_label_side:
+                extra["label_crops"] = label_side_crops(batch)
         return {"latent_partial": latent_partial.result(), "image_feature": image_feature, "mu": cloud.mu,
                 "sigma": cloud.sigma, "usable": cloud.usable, "partial_voxels": vp, **extra}
 
@@ -140,7 +144,7 @@ class ViHOPENet(nn.Module):
             raise ValueError("chosen_pose needs ModelConfig.mode_chooser > 0 and encode_inputs run in eval mode")
         position, probs = self.heads(self.head_features(latent, enc), enc["mu"], enc["sigma"], probabilities=True)
         quaternion, chosen = self.mode_chooser(probs, self.config.rotation_bins, position, enc["visible_points"],
-                                               enc["visible"], enc["visible_colors"])
+                                               enc["visible"], enc["visible_colors"], enc.get("label_crops"))
         return {"position": position, "quaternion": quaternion, "rotation_mode": chosen}
 
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = True, executor: Executor | None = None

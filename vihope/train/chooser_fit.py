@@ -30,6 +30,7 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.models import ModelConfig
 from vihope.models.color_grid import visible_colors
 from vihope.models.inputs import partial_cloud
+from vihope.models.label_side import LabelSideNet
 from vihope.models.mode_chooser import ModeChooser, candidate_features, mode_candidates
 from vihope.train.validate import angular_sym_errors, eval_mode
 
@@ -101,11 +102,13 @@ def chooser_inputs(model: torch.nn.Module, dataset: VisuoTactileDataset, candida
 
 def fit_mode_chooser(inputs: ChooserInputs, cells: int, candidates: int, extent: float, epochs: int = 20,
                      batch_size: int = 256, lr: float = 1e-3, weight_decay: float = 1e-4, seed: int = 0,
-                     progress: bool = False) -> tuple[ModeChooser, list[dict[str, float]]]:
+                     progress: bool = False, label_side: LabelSideNet | None = None
+                     ) -> tuple[ModeChooser, list[dict[str, float]]]:
     """A chooser trained on ``inputs`` (AdamW, one-cycle learning rate peaking at ``lr``, ``epochs``
     passes in batches of ``batch_size``); every draw from ``seed`` (the global torch RNG state is
     restored). Returns it in eval mode and the per-epoch history (``epoch``, ``loss`` = mean expected
-    error in degrees)."""
+    error in degrees). ``label_side``: trained label-side CNNs (:mod:`vihope.train.label_side_fit`),
+    copied into the chooser; ``inputs`` must then carry their columns (``with_label_side``)."""
     if inputs.features.shape[1] != candidates:
         raise ValueError(f"inputs hold {inputs.features.shape[1]} candidates per frame, the chooser {candidates}")
     if len(inputs) < batch_size:
@@ -115,11 +118,17 @@ def fit_mode_chooser(inputs: ChooserInputs, cells: int, candidates: int, extent:
     history = []
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        chooser = ModeChooser(cells, candidates, extent)
+        chooser = ModeChooser(cells, candidates, extent, label_side=label_side is not None)
+        if inputs.features.shape[2] != chooser.feature_dim:
+            raise ValueError(f"inputs hold {inputs.features.shape[2]} features per candidate, the chooser reads "
+                             f"{chooser.feature_dim}" + (" (with_label_side adds the label-side columns)"
+                                                         if label_side is not None else ""))
+        if label_side is not None:
+            chooser.label_side.load_state_dict(label_side.state_dict())
         mean, std = _column_statistics(inputs.features.reshape(-1, inputs.features.shape[-1]))
         chooser.input_mean.copy_(mean.float())
         chooser.input_std.copy_((std + 1e-3).float())
-        opt = torch.optim.AdamW(chooser.parameters(), lr, weight_decay=weight_decay)
+        opt = torch.optim.AdamW(chooser.net.parameters(), lr, weight_decay=weight_decay)
         per_epoch = len(inputs) // batch_size
         sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=epochs * per_epoch)
         gen = torch.Generator().manual_seed(seed)
@@ -174,7 +183,9 @@ def with_mode_chooser(payload: dict[str, Any], chooser: ModeChooser, metadata: d
     ``metadata["mode_chooser"]``). A chooser already in the payload is replaced."""
     config = ModelConfig.from_dict({**payload["model_config"], "mode_chooser": chooser.cells,
                                     "mode_chooser_candidates": chooser.candidates,
-                                    "mode_chooser_extent": chooser.extent})
+                                    "mode_chooser_extent": chooser.extent,
+                                    "mode_chooser_label_side": chooser.label_side is not None,
+                                    "mode_chooser_members": chooser.members})
     state = {k: v for k, v in payload["state_dict"].items() if not k.startswith("mode_chooser.")}
     state.update({f"mode_chooser.{k}": v.detach().cpu() for k, v in chooser.state_dict().items()})
     meta = {**payload.get("metadata", {}), "mode_chooser": dict(metadata or {})}

@@ -6,6 +6,7 @@ no global RNG). Cached per spec instance and arguments.
 
 from __future__ import annotations
 
+import dataclasses
 import weakref
 from dataclasses import dataclass
 
@@ -32,6 +33,8 @@ class ObjectSamples:
         interior_points: ``(Ni, 3)`` uniform in the enclosed volume (voxel occupancy targets).
         model_points: ``(500, 3)`` a random subset of the surface points (for ADD / ADD-S).
         kdtree: ``scipy.spatial.cKDTree`` over ``surface_points``.
+        label_axis: the spec's :attr:`~vihope_env.objects.spec.ObjectSpec.label_axis` (written to
+            a dataset's ``objects.npz``), or None.
     """
 
     surface_points: np.ndarray
@@ -39,6 +42,7 @@ class ObjectSamples:
     interior_points: np.ndarray
     model_points: np.ndarray
     kdtree: cKDTree
+    label_axis: tuple[float, float, float] | None = None
 
 
 def object_samples(spec: ObjectSpec, n_surface: int = 20000, n_interior: int = 20000, seed: int = 0) -> ObjectSamples:
@@ -54,7 +58,7 @@ def object_samples(spec: ObjectSpec, n_surface: int = 20000, n_interior: int = 2
     key = (int(n_surface), int(n_interior), int(seed))
     per_spec = _CACHE.setdefault(spec, {})
     if key not in per_spec:
-        per_spec[key] = _compute(spec.mesh, *key)
+        per_spec[key] = dataclasses.replace(_compute(spec.mesh, *key), label_axis=spec.label_axis)
     return per_spec[key]
 
 

@@ -47,6 +47,8 @@ class ObjectSpec:
             read (:class:`vihope_env.objects.texture.TexturedVisual`); None otherwise.
         origin_offset: ``(3,)`` translation (m) that was added to the file's coordinates to put the
             centre of mass at the origin (zeros for procedural objects).
+        label_axis: ``(3,)`` object-frame unit normal of the default objects' label side (the
+            coloured side that tells a near-symmetric object's faces apart); None for file meshes.
     """
 
     name: str
@@ -59,6 +61,7 @@ class ObjectSpec:
     texture_path: str | None = None
     origin_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     visual_texture: TexturedVisual | None = None
+    label_axis: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -145,4 +148,4 @@ def _procedural_spec(name: str, scale: float, mass: float | None) -> ObjectSpec:
     visual = split_visual_parts(mesh, np.asarray(obj.front_axis), np.asarray(obj.stripe_axis), obj.colors)
     return ObjectSpec(name=name, mesh=mesh, collision_parts=tuple(parts), visual_parts=visual,
                       mass=catalog_entry(name).mass if mass is None else mass,
-                      symmetry=default_symmetry(name), source="procedural")
+                      symmetry=default_symmetry(name), source="procedural", label_axis=tuple(obj.front_axis))
