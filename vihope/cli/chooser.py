@@ -151,51 +151,51 @@ def _merge(args: argparse.Namespace, command: str) -> dict:
         "member_metadata": [p.get("metadata", {}).get("mode_chooser", {}) for p in payloads]})
 
 
+def _fit(args: argparse.Namespace, command: str) -> tuple[dict, str]:
+    """The input checkpoint's payload with a chooser fitted on ``--data``, and the line to print."""
+    torch.set_num_threads(args.threads)
+    path = resolve_checkpoint(args.checkpoint)
+    model, _, _, meta = load_model(path)
+    evals = _pairs(args.eval)
+    roots = [r for r in args.data.split(",") if r]
+    if not roots:
+        raise ValueError("--data names no dataset folder")
+    t0 = time.perf_counter()
+    dtype = FEATURE_DTYPES[args.feature_dtype]   # the training features' storage; --eval is scored in float32
+    label_side, side_history = None, []
+    if args.label_side:
+        train, label_side, side_history = _label_side_training(model, roots, args, dtype)
+    else:
+        train = ChooserInputs.concat([_inputs(model, (r, args.split), args, dtype) for r in roots])
+    chooser, history = fit_mode_chooser(train, args.cells, args.candidates, args.extent, args.epochs,
+                                        batch_size=args.batch_size, seed=args.seed, progress=True,
+                                        label_side=label_side)
+    seconds = time.perf_counter() - t0
+    del train
+    names = list(meta.get("object_names", []))
+    scores = {f"{r}:{s}": _score(f"{r}:{s}", chooser, _inputs(model, (r, s), args, label_side=chooser.label_side),
+                                 names) for r, s in evals}
+    payload = with_mode_chooser(load_model_payload(path), chooser, {
+        "command": command, "checkpoint": str(path), "data": roots, "split": args.split, "epochs": args.epochs,
+        "feature_dtype": args.feature_dtype, "seed": args.seed, "label_side": side_history,
+        "seconds": round(seconds, 1), "history": history, "scores": scores})
+    return payload, f"{args.candidates}-mode chooser, {args.cells}^3 cells, trained in {seconds:.0f} s"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     command = " ".join(["vihope-chooser", *(argv if argv is not None else sys.argv[1:])])
-    if args.command == "merge":
-        try:
-            payload = _merge(args, command)
-        except (ValueError, FileNotFoundError) as e:
-            print(f"vihope-chooser: {e}", file=sys.stderr)
-            return 2
-        save_checkpoint(args.out, payload)
-        print(f"wrote {args.out}: a chooser of {payload['model_config']['mode_chooser_members']} MLPs")
-        return 0
     try:
-        torch.set_num_threads(args.threads)
-        path = resolve_checkpoint(args.checkpoint)
-        model, _, _, meta = load_model(path)
-        evals = _pairs(args.eval)
-        roots = [r for r in args.data.split(",") if r]
-        if not roots:
-            raise ValueError("--data names no dataset folder")
-        t0 = time.perf_counter()
-        dtype = FEATURE_DTYPES[args.feature_dtype]   # the training features' storage; --eval is scored in float32
-        label_side, side_history = None, []
-        if args.label_side:
-            train, label_side, side_history = _label_side_training(model, roots, args, dtype)
+        if args.command == "merge":
+            payload = _merge(args, command)
+            done = f"a chooser of {payload['model_config']['mode_chooser_members']} MLPs"
         else:
-            train = ChooserInputs.concat([_inputs(model, (r, args.split), args, dtype) for r in roots])
-        chooser, history = fit_mode_chooser(train, args.cells, args.candidates, args.extent, args.epochs,
-                                            batch_size=args.batch_size, seed=args.seed, progress=True,
-                                            label_side=label_side)
-        seconds = time.perf_counter() - t0
-        del train
-        names = list(meta.get("object_names", []))
-        scores = {f"{r}:{s}": _score(f"{r}:{s}", chooser, _inputs(model, (r, s), args, label_side=chooser.label_side),
-                                     names) for r, s in evals}
-        payload = with_mode_chooser(load_model_payload(path), chooser, {
-            "command": command, "checkpoint": str(path), "data": roots, "split": args.split, "epochs": args.epochs,
-            "feature_dtype": args.feature_dtype, "seed": args.seed, "label_side": side_history,
-            "seconds": round(seconds, 1), "history": history,
-            "scores": scores})
+            payload, done = _fit(args, command)
     except (ValueError, FileNotFoundError) as e:
         print(f"vihope-chooser: {e}", file=sys.stderr)
         return 2
     save_checkpoint(args.out, payload)
-    print(f"wrote {args.out}: {args.candidates}-mode chooser, {args.cells}^3 cells, trained in {seconds:.0f} s")
+    print(f"wrote {args.out}: {done}")
     return 0
 
 
