@@ -107,5 +107,9 @@ def test_pair_and_seed_scripts_take_a_label_side_chooser_and_refit_seeds(synthet
     original = load_model(side)[0].mode_chooser
     assert all(torch.equal(a, b) for a, b in zip(refit.label_side.state_dict().values(),
                                                  original.label_side.state_dict().values()))
+    acc = _run("--checkpoint", str(side), "--eval", f"{synthetic_root}:val",
+               script=SCRIPT.with_name("label_side_accuracy.py"))
+    assert acc.returncode == 0 and re.search(r"sign right [\d.]+% \(\|cos\| > 0.3: [\d.]+%\), cosine RMSE [\d.]+",
+                                             acc.stdout), acc.stderr[-2000:]
     refused = _run("--checkpoint", str(plain), "--baseline", str(side), *args, script=seeds)
     assert refused.returncode != 0 and "--baseline needs a chooser without CNNs" in refused.stderr
