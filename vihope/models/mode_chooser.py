@@ -17,13 +17,17 @@ candidate from that, the candidate's rotation and its mode descriptors
 highest score wins. The object's identity and model are never given: the chooser learns appearance
 from the training objects, as the heads do.
 
+Options (release 24 uses both): ``label_side`` adds the cosine a crop CNN reads for which way the
+object's label side faces (:mod:`vihope.models.label_side`), and ``members`` averages the scores of
+several MLPs fitted under different seeds on the same inputs (:func:`merge_choosers`).
+
 Trained after the heads (:mod:`vihope.train.chooser_fit`, ``vihope-chooser fit``) on frames the heads never saw,
 by minimising the expected angular error of the softmax over the candidates. Inference only in the
 network (``ViHOPENet.forward`` in eval mode); the heads' training never sees it.
 
 Shapes: ``modes (B, K, 4)`` wxyz cam <- obj, ``descriptors (B, K, 3)``, ``position (B, 3)`` m,
 ``points (B, N, 3)`` camera frame m, ``visible (B, N)`` bool, ``colors (B, N, 3)``;
-features ``(B, K, F)`` with ``F = 4 G^3 + 18``.
+features ``(B, K, F)`` with ``F = 4 G^3 + 18`` (+ 4 with the label side).
 """
 
 from __future__ import annotations
