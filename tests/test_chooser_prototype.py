@@ -111,5 +111,8 @@ def test_pair_and_seed_scripts_take_a_label_side_chooser_and_refit_seeds(synthet
                script=SCRIPT.with_name("label_side_accuracy.py"))
     assert acc.returncode == 0 and re.search(r"sign right [\d.]+% \(\|cos\| > 0.3: [\d.]+%\), cosine RMSE [\d.]+",
                                              acc.stdout), acc.stderr[-2000:]
+    timed = _run("--checkpoint", str(side), "-n", "2", "--threads", "1", script=SCRIPT.with_name("chooser_latency.py"))
+    assert timed.returncode == 0 and re.search(r"label-side CNNs \(2\): [\d.]+ ms warm, [\d.]+ ms evicted",
+                                               timed.stdout), timed.stderr[-2000:]
     refused = _run("--checkpoint", str(plain), "--baseline", str(side), *args, script=seeds)
     assert refused.returncode != 0 and "--baseline needs a chooser without CNNs" in refused.stderr

@@ -61,7 +61,8 @@ def test_columns_append_the_cosine_and_the_cosine_times_each_view_direction():
 def test_objects_npz_keeps_label_axes_and_older_folders_read_as_none(tmp_path):
     pts = np.random.default_rng(0).normal(size=(600, 3))
     obj = dict(surface_points=pts, interior_points=pts[:10], model_points=pts[:500])
-    write_objects(tmp_path / "a.npz", ["a", "b"], [SimpleNamespace(**obj, label_axis=(0, 0, 2)), SimpleNamespace(**obj)])
+    write_objects(tmp_path / "a.npz", ["a", "b"],
+                  [SimpleNamespace(**obj, label_axis=(0, 0, 2)), SimpleNamespace(**obj)])
     _, objs = read_objects(tmp_path / "a.npz")
     assert np.allclose(objs[0]["label_axis"], [0, 0, 1]) and objs[1]["label_axis"] is None
     with pytest.raises(ValueError, match="label_axis must be a finite non-zero"):
@@ -122,8 +123,9 @@ def test_cli_fits_a_label_side_chooser_that_the_model_and_estimator_run(syntheti
 
     out = tmp_path / "side.pt"
     assert chooser_main(["fit", "--checkpoint", str(tiny_grid_checkpoint), "--data", str(synthetic_root), "--eval",
-                         f"{synthetic_root}:val", "--out", str(out), "--cells", "2", "--extent", "0.15", "--epochs", "2",
-                         "--batch-size", "16", "--threads", "1", "--label-side", "--label-side-epochs", "1"]) == 0
+                         f"{synthetic_root}:val", "--out", str(out), "--cells", "2", "--extent", "0.15",
+                         "--epochs", "2", "--batch-size", "16", "--threads", "1", "--label-side",
+                         "--label-side-epochs", "1"]) == 0
     model, mc, _, meta = load_model(out)
     assert mc.mode_chooser_label_side and isinstance(model.mode_chooser.label_side, LabelSideNet)
     assert [h["fold"] for h in meta["mode_chooser"]["label_side"]] == [0, 1]

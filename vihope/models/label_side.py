@@ -1,4 +1,6 @@
-"""Which way the label side faces: a crop CNN for the mode chooser (``ModelConfig.mode_chooser_label_side``; not in the paper).
+"""Which way the label side faces: crop CNNs for the mode chooser (``ModelConfig.mode_chooser_label_side``).
+
+Not in the paper.
 
 The chooser's hardest choice is a near-symmetric object's face: the adjustable wrench's light and
 dark grey sides trade places under randomised light intensity, so the colours of its own points
@@ -25,8 +27,8 @@ from torch import nn
 from vihope.models.point_fusion import project_to_crop
 from vihope.models.rotation import quat_to_matrix_torch
 
-__all__ = ["LABEL_SIDE_FOLDS", "LABEL_SIDE_WIDTH", "LABEL_SIDE_COLUMNS", "label_side_crops", "label_side_columns", "label_cosines",
-           "crop_cnn", "LabelSideNet"]
+__all__ = ["LABEL_SIDE_FOLDS", "LABEL_SIDE_WIDTH", "LABEL_SIDE_COLUMNS", "label_side_crops", "label_side_columns",
+           "label_cosines", "crop_cnn", "LabelSideNet"]
 
 #: CNNs of the cross-fit (each trained on the trajectories of one fold).
 LABEL_SIDE_FOLDS = 2
