@@ -138,6 +138,10 @@ def test_shipped_checkpoints_load_by_name(monkeypatch, tmp_path):
     assert resolve_checkpoint("vihope_default") == resolve_checkpoint(None)
     with pytest.raises(FileNotFoundError, match="'no_such_model'.*shipped: .*no_vis_gan"):
         ViHOPE.from_checkpoint("no_such_model")
+    from vihope.checkpoint import load_model          # the model loader reads paths the same way
+    assert load_model("no_vis_gan")[1].no_vis_gan and load_model(None)[1] == ViHOPE.from_checkpoint().model_config
+    with pytest.raises(FileNotFoundError, match="shipped: "):
+        load_model("no_such_model")
     from vihope.train.evaluation import evaluate_checkpoint
     with pytest.raises(FileNotFoundError, match="shipped: "):      # vihope-eval --checkpoint takes names too
         evaluate_checkpoint("no_such_model", tmp_path)

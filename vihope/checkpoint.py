@@ -99,9 +99,12 @@ def load_model_payload(path: str | os.PathLike, map_location: str | torch.device
     return payload
 
 
-def load_model(path: str | os.PathLike, device: str | torch.device = "cpu"
+def load_model(path: str | os.PathLike | None, device: str | torch.device = "cpu"
                ) -> tuple[nn.Module, ModelConfig, PreprocessConfig, dict[str, Any]]:
-    """``(model in eval mode, model config, preprocess config, metadata)`` from a checkpoint file."""
+    """``(model in eval mode, model config, preprocess config, metadata)`` from a checkpoint file
+    (``path`` as :func:`resolve_checkpoint` reads it: None = the shipped ViHOPE, a bare name = that
+    shipped checkpoint)."""
+    path = resolve_checkpoint(path)
     payload = load_model_payload(path, map_location=device)
     config = ModelConfig.from_dict(payload["model_config"])
     model = build_model(config)
