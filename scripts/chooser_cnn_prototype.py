@@ -26,7 +26,6 @@ then gets that cosine ``c`` and ``c`` times each candidate's view direction in i
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 import time
 from pathlib import Path
@@ -39,28 +38,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from chooser_prototype import FRONT_AXES, _features  # noqa: E402
 
 from vihope.data.dataset import VisuoTactileDataset  # noqa: E402
-from vihope.geometry import quat_to_matrix  # noqa: E402
 from vihope.metrics import clustered_mean_ci95  # noqa: E402
-from vihope.models.label_side import LabelSideNet, crop_cnn, label_side_crops  # noqa: E402
+from vihope.models.label_side import LabelSideNet, crop_cnn, label_cosines  # noqa: E402
+from vihope.train.label_side_fit import dataset_crops, predict_label_side, train_fold  # noqa: E402
 from vihope.train.chooser_fit import _column_statistics  # noqa: E402
 
 
-def crops(ds: VisuoTactileDataset, rows: np.ndarray | None = None) -> torch.Tensor:
-    """``(B, 4, S, S)`` uint8: the RGB crop and a mask of the pixels the depth points project to."""
-    rows = np.arange(len(ds)) if rows is None else rows
-    return label_side_crops({k: ds.data[k][rows] for k in ("rgb_crop", "depth_points", "depth_count", "K", "crop_box")})
-
-
+crops = dataset_crops      # (B, 4, S, S) uint8: the RGB crop and a mask of the pixels the depth points project to
 _as_input = LabelSideNet.as_input
+
+
+def _cosines(q: np.ndarray, t: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """``(B,)`` float32 :func:`~vihope.models.label_side.label_cosines` of numpy poses and ``(B, 3)`` axes."""
+    return label_cosines(*(torch.from_numpy(np.ascontiguousarray(a, np.float64)) for a in (q, t, axes))).numpy()
 
 
 def _face_set(root: str, split: str, name: str, front: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     ds = VisuoTactileDataset(root, split, compute_targets=False)
     rows = np.flatnonzero(ds.data["object_id"].numpy() == list(ds.object_names).index(name))
     pose = ds.data["pose"][rows].double().numpy()
-    t = pose[:, :3]
-    cos = np.einsum("bij,j,bi->b", quat_to_matrix(pose[:, 3:]), front,
-                    -t / np.linalg.norm(t, axis=1, keepdims=True))
+    cos = _cosines(pose[:, 3:], pose[:, :3], np.repeat(front[None], len(rows), 0))
     return crops(ds, rows), torch.tensor(np.abs(cos), dtype=torch.float32)[:, None], torch.tensor(cos > 0).float()
 
 
@@ -178,46 +175,25 @@ def fit(args: argparse.Namespace) -> None:
         _report(spec, d, scores)
 
 
-@functools.lru_cache(maxsize=None)
-def _front_axis(name: str) -> tuple[float, float, float]:
-    from vihope_env.objects.procedural import build_procedural
-
-    return build_procedural(name).front_axis
-
-
 def _label_cos(d: dict, axis: np.ndarray | None = None) -> np.ndarray:
     """``(B,)`` cosine between each frame's label-side normal (``axis`` for every object, else each default
     object's own) and the direction to the camera (object frame)."""
-    axes = np.array([axis if axis is not None else _front_axis(str(n)) for n in d["names"]], np.float64)
-    t = d["t_true"]
-    return np.einsum("bij,bj,bi->b", quat_to_matrix(d["q_true"]), axes[d["oid"]],
-                     -t / np.linalg.norm(t, axis=1, keepdims=True))
+    from vihope_env.objects import load_object
+
+    axes = np.array([axis if axis is not None else load_object(str(n)).label_axis for n in d["names"]], np.float64)
+    return _cosines(d["q_true"], d["t_true"], axes[d["oid"]])
 
 
-def _train_front_cnn(img: torch.Tensor, target: torch.Tensor, epochs: int, seed: int) -> nn.Module:
+def _train_front_cnn(img: torch.Tensor, target: torch.Tensor, epochs: int, seed: int) -> LabelSideNet:
+    """One CNN (a one-fold :class:`LabelSideNet`, initialised from ``seed``) trained on all of ``img``."""
     torch.manual_seed(seed)
-    cnn = crop_cnn(32, 1)
-    per_epoch = max(1, len(img) // 128)
-    opt = torch.optim.AdamW(cnn.parameters(), 2e-3, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, 2e-3, total_steps=epochs * per_epoch)
-    gen = torch.Generator().manual_seed(seed)
-    cnn.train()
-    for _ in range(epochs):
-        perm = torch.randperm(len(img), generator=gen)
-        for i in range(per_epoch):
-            r = perm[i * 128:(i + 1) * 128]
-            loss = ((torch.tanh(cnn(_as_input(img[r]))[:, 0]) - target[r]) ** 2).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-    return cnn.eval()
+    net = LabelSideNet(folds=1)
+    train_fold(net, 0, img, target, np.arange(len(img)), epochs, seed)
+    return net.eval()
 
 
-@torch.no_grad()
-def _predict_front(cnns: list[nn.Module], img: torch.Tensor) -> np.ndarray:
-    out = [torch.cat([torch.tanh(c(_as_input(img[i:i + 512]))[:, 0]) for i in range(0, len(img), 512)]) for c in cnns]
-    return torch.stack(out).mean(0).numpy()
+def _predict_front(nets: list[LabelSideNet], img: torch.Tensor) -> np.ndarray:
+    return torch.stack([predict_label_side(n, img) for n in nets]).mean(0).numpy()
 
 
 def _with_front(f: np.ndarray, c: np.ndarray, cells: int) -> np.ndarray:

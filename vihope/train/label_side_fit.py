@@ -25,10 +25,17 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.models.label_side import LABEL_SIDE_FOLDS, LabelSideNet, label_cosines, label_side_columns, label_side_crops
 from vihope.train.chooser_fit import ChooserInputs
 
-__all__ = ["label_side_data", "cross_fit_label_side", "out_of_fold_label_side", "predict_label_side",
-           "with_label_side", "label_side_inputs"]
+__all__ = ["dataset_crops", "label_side_data", "train_fold", "cross_fit_label_side", "out_of_fold_label_side",
+           "predict_label_side", "with_label_side", "label_side_inputs"]
 
 _CROP_KEYS = ("rgb_crop", "depth_points", "depth_count", "K", "crop_box")
+
+
+def dataset_crops(dataset: VisuoTactileDataset, rows: np.ndarray | None = None) -> torch.Tensor:
+    """``(N, 4, S, S)`` uint8 :func:`~vihope.models.label_side.label_side_crops` of the dataset's frames
+    (``rows``, or all)."""
+    data = dataset.data if rows is None else {k: dataset.data[k][rows] for k in _CROP_KEYS}
+    return label_side_crops({k: data[k] for k in _CROP_KEYS})
 
 
 def label_side_data(dataset: VisuoTactileDataset) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, np.ndarray]:
@@ -48,12 +55,14 @@ def label_side_data(dataset: VisuoTactileDataset) -> tuple[torch.Tensor, torch.T
     known = frame_axes.norm(dim=1) > 0
     pose = data["pose"]
     cos = torch.where(known, label_cosines(pose[:, 3:], pose[:, :3], frame_axes), torch.zeros(len(known)))
-    crops = label_side_crops({k: data[k] for k in _CROP_KEYS})
-    return crops, cos.float(), known, data["traj_seed"].numpy().astype(np.int64)
+    return dataset_crops(dataset), cos.float(), known, data["traj_seed"].numpy().astype(np.int64)
 
 
-def _train_fold(net: LabelSideNet, index: int, crops: torch.Tensor, target: torch.Tensor, rows: np.ndarray,
-                epochs: int, seed: int, batch_size: int, lr: float, progress: bool) -> list[float]:
+def train_fold(net: LabelSideNet, index: int, crops: torch.Tensor, target: torch.Tensor, rows: np.ndarray,
+               epochs: int, seed: int, batch_size: int = 128, lr: float = 2e-3, progress: bool = False) -> list[float]:
+    """Train ``net``'s CNN ``index`` on ``crops[rows]`` against ``target[rows]`` (mean squared error of
+    its ``tanh`` output; AdamW, weight decay 1e-4, one-cycle learning rate peaking at ``lr``; batches
+    drawn from ``seed``); returns the per-epoch mean loss and leaves the CNN in eval mode."""
     cnn = net.cnns[index]
     batch = min(batch_size, len(rows))
     per_epoch = len(rows) // batch
@@ -105,7 +114,7 @@ def cross_fit_label_side(crops: torch.Tensor, cosine: torch.Tensor, known: torch
             if len(rows) < 2:
                 raise ValueError(f"label-side fold {f} (trajectory seeds = {f} mod {folds}) has {len(rows)} frames "
                                  "with a label axis; it needs at least 2: give more trajectories")
-            losses = _train_fold(net, f, crops, cosine, rows, epochs, seed + f, batch_size, lr, progress)
+            losses = train_fold(net, f, crops, cosine, rows, epochs, seed + f, batch_size, lr, progress)
             history.append({"fold": f, "frames": int(len(rows)), "loss": losses})
     net.eval()
     return net, out_of_fold_label_side(net, crops, traj_seed), history
@@ -155,5 +164,4 @@ def with_label_side(inputs: ChooserInputs, cosine: torch.Tensor, cells: int, chu
 def label_side_inputs(inputs: ChooserInputs, net: LabelSideNet, dataset: VisuoTactileDataset, cells: int
                       ) -> ChooserInputs:
     """``inputs`` of ``dataset``'s frames with the label-side columns of ``net``'s mean ``c`` (for scoring)."""
-    crops = label_side_crops({k: dataset.data[k] for k in _CROP_KEYS})
-    return with_label_side(inputs, predict_label_side(net, crops), cells)
+    return with_label_side(inputs, predict_label_side(net, dataset_crops(dataset)), cells)
