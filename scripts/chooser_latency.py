@@ -18,8 +18,9 @@ from typing import Callable
 import numpy as np
 import torch
 
-from vihope.checkpoint import load_model, resolve_checkpoint
+from vihope.checkpoint import load_model_payload, resolve_checkpoint
 from vihope.models.label_side import label_side_crops
+from vihope.train.chooser_fit import chooser_from_payload
 
 
 def _median_ms(run: Callable[[], object], n: int, evict: torch.Tensor | None) -> float:
@@ -42,7 +43,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    chooser = load_model(resolve_checkpoint(args.checkpoint))[0].mode_chooser
+    chooser = chooser_from_payload(load_model_payload(resolve_checkpoint(args.checkpoint)))
     if chooser is None:
         raise SystemExit("the checkpoint holds no mode chooser")
     gen = torch.Generator().manual_seed(0)

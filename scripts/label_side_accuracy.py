@@ -15,8 +15,9 @@ import argparse
 import numpy as np
 import torch
 
-from vihope.checkpoint import load_model, resolve_checkpoint
+from vihope.checkpoint import load_model_payload, resolve_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
+from vihope.train.chooser_fit import chooser_from_payload
 from vihope.train.label_side_fit import label_side_data, predict_label_side
 
 
@@ -27,7 +28,7 @@ def main() -> None:
     p.add_argument("--eval", required=True, help="root:split pairs, comma-separated")
     args = p.parse_args()
     torch.set_num_threads(2)
-    chooser = load_model(resolve_checkpoint(args.checkpoint))[0].mode_chooser
+    chooser = chooser_from_payload(load_model_payload(resolve_checkpoint(args.checkpoint)))
     if chooser is None or chooser.label_side is None:
         raise SystemExit("the checkpoint's chooser has no label-side CNNs (vihope-chooser fit --label-side)")
     for item in filter(None, args.eval.split(",")):

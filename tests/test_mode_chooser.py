@@ -12,7 +12,8 @@ from vihope.models.mode_chooser import ModeChooser, candidate_features, chooser_
 from vihope.models.rotation_bins import rotation_grid, soft_bin_targets
 from vihope.models.rotation_modes import top_modes
 from vihope.symmetry import Symmetry
-from vihope.train.chooser_fit import ChooserInputs, chooser_inputs, chosen_errors, fit_mode_chooser, with_mode_chooser
+from vihope.train.chooser_fit import (ChooserInputs, chooser_from_payload, chooser_inputs, chosen_errors,
+                                      fit_mode_chooser, with_mode_chooser)
 
 BINS = 4096
 Q1 = np.array([1.0, 0.0, 0.0, 0.0])
@@ -241,6 +242,10 @@ def test_merged_choosers_average_their_scores_and_refuse_strangers(synthetic_roo
     assert chooser_main(["merge", "--out", str(out / "merged.pt"), *files]) == 0
     merged_model, mmc, _, meta = load_model(out / "merged.pt")
     assert mmc.mode_chooser_members == 2 and meta["mode_chooser"]["members"] == files
+    alone = chooser_from_payload(load_model_payload(out / "merged.pt"))   # the chooser without the network
+    with torch.no_grad():
+        assert torch.equal(alone.scores(inputs.features, inputs.valid), sm)
+    assert chooser_from_payload(load_model_payload(path)) is None
     with torch.no_grad():
         picked = merged_model(val.batch(np.arange(len(val))))["rotation_mode"]
     assert torch.equal(picked, sm.argmax(1))

@@ -29,7 +29,7 @@ from vihope.preprocess import PreprocessConfig
 from vihope.resources import resource_path
 
 __all__ = ["CHECKPOINT_FORMAT_VERSION", "DEFAULT_CHECKPOINT", "save_checkpoint", "load_checkpoint", "model_payload",
-           "load_model_payload", "load_model", "resolve_checkpoint", "shipped_checkpoints"]
+           "model_from_payload", "load_model_payload", "load_model", "resolve_checkpoint", "shipped_checkpoints"]
 
 CHECKPOINT_FORMAT_VERSION = 1
 _MAGIC = b"VIHOPE-CHECKPOINT\n"
@@ -105,7 +105,14 @@ def load_model(path: str | os.PathLike | None, device: str | torch.device = "cpu
     (``path`` as :func:`resolve_checkpoint` reads it: None = the shipped ViHOPE, a bare name = that
     shipped checkpoint)."""
     path = resolve_checkpoint(path)
-    payload = load_model_payload(path, map_location=device)
+    return model_from_payload(load_model_payload(path, map_location=device), path, device)
+
+
+def model_from_payload(payload: dict[str, Any], path: str | os.PathLike = "<payload>",
+                       device: str | torch.device = "cpu"
+                       ) -> tuple[nn.Module, ModelConfig, PreprocessConfig, dict[str, Any]]:
+    """:func:`load_model`'s result from a payload already read (:func:`load_model_payload`); ``path``
+    names it in errors."""
     config = ModelConfig.from_dict(payload["model_config"])
     model = build_model(config)
     try:

@@ -27,14 +27,14 @@ import time
 import numpy as np
 import torch
 
-from vihope.checkpoint import load_model, load_model_payload, resolve_checkpoint, save_checkpoint
+from vihope.checkpoint import load_model_payload, model_from_payload, resolve_checkpoint, save_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import clustered_mean_ci95
 from vihope.models.config import MAX_COLOR_GRID
 from vihope.models.label_side import LabelSideNet
 from vihope.models.mode_chooser import merge_choosers
-from vihope.train.chooser_fit import (FEATURE_DTYPES, ChooserInputs, chooser_inputs, chosen_errors, fit_mode_chooser,
-                                      with_mode_chooser)
+from vihope.train.chooser_fit import (FEATURE_DTYPES, ChooserInputs, chooser_from_payload, chooser_inputs,
+                                      chosen_errors, fit_mode_chooser, with_mode_chooser)
 from vihope.train.label_side_fit import cross_fit_label_side, label_side_data, label_side_inputs, with_label_side
 
 __all__ = ["main", "build_parser"]
@@ -134,17 +134,15 @@ def _merge(args: argparse.Namespace, command: str) -> dict:
     paths = [resolve_checkpoint(c) for c in args.checkpoints]
     payloads = [load_model_payload(p) for p in paths]
     first = payloads[0]
+    mine = {k: v for k, v in first["state_dict"].items() if not k.startswith("mode_chooser.")}
     for path, payload in zip(paths[1:], payloads[1:]):
         heads = {k: v for k, v in payload["state_dict"].items() if not k.startswith("mode_chooser.")}
-        mine = {k: v for k, v in first["state_dict"].items() if not k.startswith("mode_chooser.")}
         if heads.keys() != mine.keys() or not all(torch.equal(heads[k], mine[k]) for k in heads):
             raise ValueError(f"{path} holds another network than {paths[0]}: merge choosers fitted on the same heads")
-    choosers = []
-    for path in paths:
-        chooser = load_model(path)[0].mode_chooser
+    choosers = [chooser_from_payload(p) for p in payloads]
+    for path, chooser in zip(paths, choosers):
         if chooser is None:
             raise ValueError(f"{path} holds no mode chooser (ModelConfig.mode_chooser = 0)")
-        choosers.append(chooser)
     merged = merge_choosers(choosers)
     return with_mode_chooser(first, merged, {
         "command": command, "members": [str(p) for p in paths],
@@ -155,7 +153,8 @@ def _fit(args: argparse.Namespace, command: str) -> tuple[dict, str]:
     """The input checkpoint's payload with a chooser fitted on ``--data``, and the line to print."""
     torch.set_num_threads(args.threads)
     path = resolve_checkpoint(args.checkpoint)
-    model, _, _, meta = load_model(path)
+    source = load_model_payload(path)               # read once: the model below, and the payload written
+    model, _, _, meta = model_from_payload(source, path)
     evals = _pairs(args.eval)
     roots = [r for r in args.data.split(",") if r]
     if not roots:
@@ -175,7 +174,7 @@ def _fit(args: argparse.Namespace, command: str) -> tuple[dict, str]:
     names = list(meta.get("object_names", []))
     scores = {f"{r}:{s}": _score(f"{r}:{s}", chooser, _inputs(model, (r, s), args, label_side=chooser.label_side),
                                  names) for r, s in evals}
-    payload = with_mode_chooser(load_model_payload(path), chooser, {
+    payload = with_mode_chooser(source, chooser, {
         "command": command, "checkpoint": str(path), "data": roots, "split": args.split, "epochs": args.epochs,
         "feature_dtype": args.feature_dtype, "seed": args.seed, "label_side": side_history,
         "seconds": round(seconds, 1), "history": history, "scores": scores})

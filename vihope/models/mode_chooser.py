@@ -32,6 +32,8 @@ features ``(B, K, F)`` with ``F = 4 G^3 + 18`` (+ 4 with the label side).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 from torch import nn
@@ -40,6 +42,9 @@ from vihope.models.color_grid import binned_colors
 from vihope.models.label_side import LABEL_SIDE_COLUMNS, LabelSideNet, label_side_columns
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.models.rotation_modes import top_modes
+
+if TYPE_CHECKING:
+    from vihope.models.config import ModelConfig
 
 __all__ = ["CHOOSER_HIDDEN", "chooser_feature_dim", "candidate_features", "mode_candidates", "ModeChooser",
            "merge_choosers"]
@@ -120,6 +125,15 @@ class ModeChooser(nn.Module):
                                  nn.Linear(h2, 1))
         self.net = mlp()
         self.extra_nets = nn.ModuleList([mlp() for _ in range(members - 1)])
+
+    @staticmethod
+    def from_config(config: "ModelConfig") -> "ModeChooser | None":
+        """The chooser ``config`` describes (``mode_chooser`` cells and the ``mode_chooser_*`` fields), or
+        None when ``mode_chooser`` is 0."""
+        if not config.mode_chooser:
+            return None
+        return ModeChooser(config.mode_chooser, config.mode_chooser_candidates, config.mode_chooser_extent,
+                           label_side=config.mode_chooser_label_side, members=config.mode_chooser_members)
 
     @property
     def members(self) -> int:

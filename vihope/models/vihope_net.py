@@ -64,9 +64,7 @@ class ViHOPENet(nn.Module):
         f_dim = 0 if config.no_vis_mlp else config.image_feature_dim
         self.heads = build_pose_heads(2 * lat + f_dim + 4 + surface_feature_dim(config.surface_grid)
                                       + color_grid_dim(config.color_grid), config)
-        self.mode_chooser = ModeChooser(config.mode_chooser, config.mode_chooser_candidates, config.mode_chooser_extent,
-                                        label_side=config.mode_chooser_label_side,
-                                        members=config.mode_chooser_members) if config.mode_chooser else None
+        self.mode_chooser = ModeChooser.from_config(config)
 
     def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""

@@ -35,7 +35,7 @@ from vihope.models.mode_chooser import ModeChooser, candidate_features, mode_can
 from vihope.train.validate import angular_sym_errors, eval_mode
 
 __all__ = ["FEATURE_DTYPES", "ChooserInputs", "chooser_inputs", "fit_mode_chooser", "chooser_scores", "chosen_errors",
-           "with_mode_chooser"]
+           "chooser_from_payload", "with_mode_chooser"]
 
 #: Storage types of :attr:`ChooserInputs.features`, by name (``vihope-chooser fit --feature-dtype``).
 FEATURE_DTYPES = {"float32": torch.float32, "float16": torch.float16}
@@ -174,6 +174,18 @@ def chosen_errors(chooser: ModeChooser, inputs: ChooserInputs, batch_size: int =
     """``(errors (N,) deg of the chosen modes, chosen index (N,))``."""
     chosen = chooser_scores(chooser, inputs, batch_size).argmax(1)
     return inputs.errors[torch.arange(len(inputs)), chosen].double().numpy(), chosen.numpy()
+
+
+def chooser_from_payload(payload: dict[str, Any]) -> ModeChooser | None:
+    """The mode chooser of a model ``payload`` (:func:`vihope.checkpoint.load_model_payload`), in eval
+    mode, without building the rest of the network; None when it has none. Inverse of
+    :func:`with_mode_chooser`."""
+    chooser = ModeChooser.from_config(ModelConfig.from_dict(payload["model_config"]))
+    if chooser is not None:
+        prefix = "mode_chooser."
+        chooser.load_state_dict({k[len(prefix):]: v for k, v in payload["state_dict"].items() if k.startswith(prefix)})
+        chooser.eval()
+    return chooser
 
 
 def with_mode_chooser(payload: dict[str, Any], chooser: ModeChooser, metadata: dict[str, Any] | None = None
