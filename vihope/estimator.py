@@ -61,11 +61,15 @@ class ViHOPE:
             bit, in less batch-1 time on a 2-core CPU: README "Speed"). Batches run on one thread of
             work, since their modules already keep both cores busy. The attribute can be set later;
             :func:`vihope.timing.stage_times` turns it off while it times stages.
+        refine_pose: apply the checkpoint's pose refiner (``ModelConfig.pose_refiner``, release 25); False
+            returns the pose before it (the mode chooser's), for a sensor unlike the training images'
+            (README, "Tracking benchmark under sensor noise"). No effect on a model without one.
     """
 
     def __init__(self, model: nn.Module, model_config: ModelConfig, preprocess_config: PreprocessConfig,
                  metadata: dict | None = None, device: str | torch.device = "cpu", num_threads: int | None = None,
-                 decode_voxels: bool = True, trace: bool = True, concurrent: bool = True) -> None:
+                 decode_voxels: bool = True, trace: bool = True, concurrent: bool = True,
+                 refine_pose: bool = True) -> None:
         if num_threads is not None:
             if not isinstance(num_threads, int) or num_threads < 1:
                 raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
@@ -73,6 +77,8 @@ class ViHOPE:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self._net = inference_copy(self.model)  # BatchNorm folded, heads frozen: same outputs, fewer ops
+        if not refine_pose and getattr(self._net, "pose_refiner", None) is not None:
+            self._net.pose_refiner = None       # the copy only: self.model keeps its refiner
         self.model_config = model_config
         self.preprocess_config = preprocess_config
         self.metadata = dict(metadata or {})
@@ -90,7 +96,7 @@ class ViHOPE:
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
                         num_threads: int | None = None, decode_voxels: bool = True, trace: bool = True,
-                        concurrent: bool = True) -> "ViHOPE":
+                        concurrent: bool = True, refine_pose: bool = True) -> "ViHOPE":
         """Load a checkpoint: ``None`` = the shipped ``assets/checkpoints/vihope_default.pt`` (the
         paper's model); a shipped name such as ``"no_vis_gan"`` or ``"densefusion"``
         (:func:`shipped_checkpoints`); or a path to a file ``vihope-train`` wrote.
@@ -100,7 +106,7 @@ class ViHOPE:
             ValueError: not a checkpoint, another format version, truncated or corrupted.
         """
         model, mc, pc, meta = load_model(resolve_checkpoint(path), device)
-        return cls(model, mc, pc, meta, device, num_threads, decode_voxels, trace, concurrent)
+        return cls(model, mc, pc, meta, device, num_threads, decode_voxels, trace, concurrent, refine_pose)
 
     # ------------------------------------------------------------ info
     @property

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from vihope.checkpoint import load_model_payload, model_from_payload, resolve_checkpoint, save_checkpoint
+from vihope.cli.post_heads import add_fit_arguments, eval_pairs
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import clustered_mean_ci95
 from vihope.models.config import MAX_COLOR_GRID
@@ -46,11 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     f = sub.add_parser("fit", help="train a chooser and write the checkpoint with it")
-    f.add_argument("--checkpoint", default=None, help="grid-head ViHOPE checkpoint (default: the shipped one)")
-    f.add_argument("--data", required=True, help="dataset folders, comma-separated, of frames the heads never saw")
-    f.add_argument("--split", default="train", help="the split of each --data folder (default train)")
-    f.add_argument("--eval", default="", help="root:split pairs, comma-separated, scored after training")
-    f.add_argument("--out", required=True, help="checkpoint file to write (atomically)")
+    add_fit_arguments(f, "grid-head ViHOPE checkpoint (default: the shipped one)")
     f.add_argument("--cells", type=int, default=8, help=f"object-frame colour grid cells per axis (1-{MAX_COLOR_GRID})")
     f.add_argument("--candidates", type=int, default=3, help="modes to choose among (2-8)")
     f.add_argument("--extent", type=float, default=0.12, help="half side (m) of the object-frame grid")
@@ -103,16 +100,6 @@ def _label_side_training(model: torch.nn.Module, roots: list[str], args: argpars
     return train, net, history
 
 
-def _pairs(text: str) -> list[tuple[str, str]]:
-    pairs = []
-    for item in filter(None, text.split(",")):
-        root, sep, split = item.rpartition(":")
-        if not sep or not root or not split:
-            raise ValueError(f"--eval entries are root:split (e.g. data/vihope_default:val), got {item!r}")
-        pairs.append((root, split))
-    return pairs
-
-
 def _score(name: str, chooser, inputs: ChooserInputs, names: list[str]) -> dict:
     chosen, index = chosen_errors(chooser, inputs)
     first = inputs.errors[:, 0].double().numpy()
@@ -155,7 +142,7 @@ def _fit(args: argparse.Namespace, command: str) -> tuple[dict, str]:
     path = resolve_checkpoint(args.checkpoint)
     source = load_model_payload(path)               # read once: the model below, and the payload written
     model, _, _, meta = model_from_payload(source, path)
-    evals = _pairs(args.eval)
+    evals = eval_pairs(args.eval)
     roots = [r for r in args.data.split(",") if r]
     if not roots:
         raise ValueError("--data names no dataset folder")

@@ -93,6 +93,10 @@ class ModelConfig:
         mode_chooser_label_side: the chooser also reads which way the label side faces from a crop
             CNN (:mod:`vihope.models.label_side`; needs ``mode_chooser > 0``).
         mode_chooser_members: MLPs whose scores the chooser averages (1..16; ``vihope-chooser merge``).
+        pose_refiner: width of a PointNet that corrects the estimated pose from the cloud seen in its
+            object frame (0 = off; 8..1024; see :mod:`vihope.models.pose_refiner`, not in the paper).
+        pose_refiner_points: cloud rows the refiner reads per frame (8..4096).
+        pose_refiner_iterations: corrections the refiner applies (1..8).
         point_feature_dim: per-point feature width of the point baselines.
         point_samples: points of the partial cloud the point baselines embed (evenly spaced over
             the valid points, so inference is deterministic).
@@ -127,6 +131,9 @@ class ModelConfig:
     mode_chooser_extent: float = 0.12
     mode_chooser_label_side: bool = False
     mode_chooser_members: int = 1
+    pose_refiner: int = 0
+    pose_refiner_points: int = 128
+    pose_refiner_iterations: int = 1
     point_feature_dim: int = 128
     point_samples: int = 256
     voxel: VoxelConfig = field(default_factory=VoxelConfig)
@@ -198,6 +205,14 @@ class ModelConfig:
         if self.mode_chooser_members > 1 and not self.mode_chooser:
             raise ValueError("ModelConfig.mode_chooser_members > 1 averages a mode chooser's MLPs: it needs "
                              "mode_chooser > 0")
+        if isinstance(self.pose_refiner, bool) or not isinstance(self.pose_refiner, int) \
+                or not (self.pose_refiner == 0 or 8 <= self.pose_refiner <= 1024):
+            raise ValueError(f"ModelConfig.pose_refiner must be 0 (off) or a width in [8, 1024], got {self.pose_refiner!r}")
+        _positive_int("pose_refiner_points", self.pose_refiner_points, 8, 4096)
+        _positive_int("pose_refiner_iterations", self.pose_refiner_iterations, 1, 8)
+        if self.pose_refiner and (self.kind != "vihope" or self.no_point_cloud):
+            raise ValueError("ModelConfig.pose_refiner reads the coloured cloud in the estimate's object frame: it needs "
+                             f"kind 'vihope' with depth points, got kind {self.kind!r}, no_point_cloud={self.no_point_cloud}")
         _positive_int("latent_dim", self.latent_dim)
         _positive_int("image_feature_dim", self.image_feature_dim)
         _positive_int("gan_hidden", self.gan_hidden)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import torch
 
 __all__ = ["quat_to_matrix_torch", "normalize_quat_torch", "canonical_quat_torch", "random_rotation_matrices",
-           "rotation_6d_to_matrix", "matrix_to_quat_torch", "mean_quat_torch"]
+           "rotation_6d_to_matrix", "matrix_to_quat_torch", "mean_quat_torch", "quat_multiply_torch",
+           "quat_from_rotvec_torch", "quat_to_rotvec_torch"]
 
 
 def normalize_quat_torch(q: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -28,6 +29,33 @@ def quat_to_matrix_torch(q: torch.Tensor) -> torch.Tensor:
         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
     ], dim=-1)
     return m.reshape(q.shape[:-1] + (3, 3))
+
+
+def quat_multiply_torch(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton products ``a * b`` of wxyz quaternions ``(..., 4)`` (as :func:`vihope.geometry.quat_multiply`)."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                        aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], dim=-1)
+
+
+def quat_from_rotvec_torch(r: torch.Tensor) -> torch.Tensor:
+    """wxyz quaternions ``(..., 4)`` of rotation vectors ``(..., 3)`` (radians; as
+    :func:`vihope.geometry.quat_from_rotvec`)."""
+    angle = torch.linalg.vector_norm(r, dim=-1, keepdim=True)
+    half = 0.5 * angle
+    scale = torch.where(angle > 1e-12, torch.sin(half) / angle.clamp_min(1e-12), torch.full_like(angle, 0.5))
+    return torch.cat([torch.cos(half), r * scale], dim=-1)
+
+
+def quat_to_rotvec_torch(q: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors ``(..., 3)`` (angle in [0, pi]) of wxyz quaternions ``(..., 4)`` (as
+    :func:`vihope.geometry.quat_to_rotvec`)."""
+    q = canonical_quat_torch(q)
+    v = q[..., 1:]
+    s = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    angle = 2.0 * torch.atan2(s, q[..., :1])
+    return v * torch.where(s > 1e-12, angle / s.clamp_min(1e-12), torch.full_like(s, 2.0))
 
 
 def random_rotation_matrices(n: int, generator: torch.Generator, dtype: torch.dtype = torch.float32) -> torch.Tensor:

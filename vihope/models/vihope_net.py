@@ -9,6 +9,8 @@ With ``ModelConfig.surface_grid >= 0`` the surface orientation of
 and is z-scored, unfloored, as one of the heads' metric columns (:attr:`ViHOPENet.head_geometry_columns`).
 With ``ModelConfig.mode_chooser > 0`` the rotation in eval mode is the grid mode that
 :mod:`vihope.models.mode_chooser` picks from the coloured depth points (in training, the heads' own).
+With ``ModelConfig.pose_refiner > 0`` the pose in eval mode is then corrected by
+:mod:`vihope.models.pose_refiner` from the coloured cloud in the pose's object frame.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import torch
 from torch import nn
 
 from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
-from vihope.models.color_grid import color_grid_dim, color_grid_feature, visible_colors
+from vihope.models.color_grid import color_grid_dim, color_grid_feature, point_colors, visible_colors
 from vihope.models.concurrency import run_on
 from vihope.models.config import ModelConfig
 from vihope.models.gan import LatentDiscriminator, LatentGenerator
@@ -31,6 +33,7 @@ from vihope.models.head_ensemble import build_pose_heads
 from vihope.models.label_side import label_side_crops
 from vihope.models.mode_chooser import ModeChooser
 from vihope.models.pose_heads import head_outputs, mlp
+from vihope.models.pose_refiner import PoseRefiner
 
 __all__ = ["ViHOPENet"]
 
@@ -43,7 +46,10 @@ class ViHOPENet(nn.Module):
     ``voxel_logits (B,R,R,R)`` (when ``decode``), ``latent (B,L)`` = l̂^c, ``latent_partial (B,L)``,
     ``image_feature (B,F)``, ``mu (B,3)``, ``sigma (B,)``, ``usable (B,)`` bool; with a mode chooser in
     eval mode also ``rotation_mode (B,)`` (the chosen mode's index, 0 = the heads' first) and the
-    chooser's inputs ``visible_points (B,Nd,3)``, ``visible (B,Nd)``, ``visible_colors (B,Nd,3)``.
+    chooser's inputs ``visible_points (B,Nd,3)``, ``visible (B,Nd)``, ``visible_colors (B,Nd,3)``; with a
+    pose refiner in eval mode ``position`` and ``quaternion`` are the refined pose, ``unrefined_position``
+    and ``unrefined_quaternion`` the pose before it, and the refiner's inputs ``cloud_points (B,N,3)``,
+    ``cloud_valid (B,N)``, ``cloud_tactile (B,N)``, ``cloud_colors (B,N,3)``.
     """
 
     def __init__(self, config: ModelConfig) -> None:
@@ -65,6 +71,8 @@ class ViHOPENet(nn.Module):
         self.heads = build_pose_heads(2 * lat + f_dim + 4 + surface_feature_dim(config.surface_grid)
                                       + color_grid_dim(config.color_grid), config)
         self.mode_chooser = ModeChooser.from_config(config)
+        self.pose_refiner = (PoseRefiner(config.pose_refiner, config.pose_refiner_points, config.pose_refiner_iterations)
+                             if config.pose_refiner else None)
 
     def image_rotation(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``(B, 3, 3)`` rotation the auxiliary image head reads from the RGB crop alone (``image`` stage)."""
@@ -88,7 +96,15 @@ class ViHOPENet(nn.Module):
         image_feature = self.image_encoder(image)
         extra = {}
         choosing = bool(cfg.mode_chooser) and not self.training
-        seen = visible_colors(batch, cloud, image) if cfg.color_grid or choosing else None   # coloured once, for both
+        refining = self.pose_refiner is not None and not self.training
+        if refining:   # every row coloured once: the refiner's, and the depth rows' for the others
+            colors = point_colors(cloud.points, image, batch["K"], batch["crop_box"])
+            points, visible, normalized = cloud.visible_depth()
+            seen = (points, visible, normalized, colors[:, :cloud.depth_rows])
+            extra.update(cloud_points=cloud.points, cloud_valid=cloud.valid, cloud_tactile=cloud.is_tactile,
+                         cloud_colors=colors)
+        else:
+            seen = visible_colors(batch, cloud, image) if cfg.color_grid or choosing else None   # coloured once, for both
         if cfg.color_grid:
             extra["color_grid"] = color_grid_feature(batch, cloud, cfg.color_grid, image, seen)
         if cfg.surface_grid >= 0:
@@ -155,6 +171,11 @@ class ViHOPENet(nn.Module):
         voxels = run_on(executor, self.decoder, latent) if decode else None
         chosen = self.mode_chooser is not None and not self.training
         out = {**enc, "latent": latent, **(self.chosen_pose(latent, enc) if chosen else self.pose_outputs(latent, enc))}
+        if self.pose_refiner is not None and not self.training:
+            out["unrefined_position"], out["unrefined_quaternion"] = out["position"], out["quaternion"]
+            out["quaternion"], out["position"] = self.pose_refiner.refine(
+                out["quaternion"], out["position"], enc["cloud_points"], enc["cloud_valid"], enc["cloud_tactile"],
+                enc["cloud_colors"])
         if voxels is not None:
             out["voxel_logits"] = voxels.result()
         return out

@@ -19,7 +19,7 @@ Example::
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
@@ -32,6 +32,7 @@ from vihope.models.color_grid import visible_colors
 from vihope.models.inputs import partial_cloud
 from vihope.models.label_side import LabelSideNet
 from vihope.models.mode_chooser import ModeChooser, candidate_features, mode_candidates
+from vihope.train.rows import concat_rows
 from vihope.train.validate import angular_sym_errors, eval_mode
 
 __all__ = ["FEATURE_DTYPES", "ChooserInputs", "chooser_inputs", "fit_mode_chooser", "chooser_scores", "chosen_errors",
@@ -59,9 +60,7 @@ class ChooserInputs:
     @staticmethod
     def concat(parts: "Sequence[ChooserInputs]") -> "ChooserInputs":
         """The rows of several, in order."""
-        cat = {f.name: (torch.cat if isinstance(getattr(parts[0], f.name), torch.Tensor) else np.concatenate)(
-            [getattr(p, f.name) for p in parts]) for f in fields(ChooserInputs)}
-        return ChooserInputs(**cat)
+        return concat_rows(ChooserInputs, parts)
 
 
 @torch.no_grad()
