@@ -145,6 +145,15 @@ vihope-chooser fit --checkpoint $R/vihope_r22.pt --out $R/vihope_r24_s0.pt --epo
 python scripts/chooser_seeds.py --checkpoint $R/vihope_r24_s0.pt --seeds 1,2,3 --data $extras --out-dir $R/vihope_r24_seeds \
              --eval data/vihope_default:val
 vihope-chooser merge --out assets/checkpoints/vihope_default.pt $R/vihope_r24_s0.pt $R/vihope_r24_seeds/seed{1,2,3}.pt
+# release 25 (session 37): release 24 with a pose refiner (vihope/models/pose_refiner.py) fitted on sixteen train-only
+# batches the heads never saw (release 22's eight and session 35's eight, seeds 2040-2999); heads and chooser unchanged
+for extra in 2040 2160 2280 2400 2520 2640 2760 2880; do
+  vihope-data generate --out data/vihope_extra$extra --workers 2 --seed $extra --splits train
+done
+cp assets/checkpoints/vihope_default.pt $R/vihope_r24.pt
+vihope-refiner fit --checkpoint $R/vihope_r24.pt --out assets/checkpoints/vihope_default.pt --epochs 10 --seed 0 \
+             --max-deg 25 --augment-deg 5 --stored 256 \
+             --data $extras,data/vihope_extra2040,data/vihope_extra2160,data/vihope_extra2280,data/vihope_extra2400,data/vihope_extra2520,data/vihope_extra2640,data/vihope_extra2760,data/vihope_extra2880
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
