@@ -223,6 +223,11 @@ def test_cli_fits_a_refiner_on_a_chooser_that_the_model_and_estimator_run(synthe
     assert np.allclose(off.position, plain_chooser.position, atol=1e-7)
     assert not np.allclose(a.position, plain_chooser.position, atol=1e-6)        # ... and the refiner moves it
     assert est.model.pose_refiner is not None                                      # only the inference copy loses it
+    from vihope_env.bench.scoring import make_method
+    from vihope_env.bench.suite import MethodSpec
+
+    spec = MethodSpec("unrefined", "checkpoint", {"path": str(refined), "refine_pose": False, "trace": False})
+    assert np.allclose(make_method(spec, ["a"]).estimate(frame).position, plain_chooser.position, atol=1e-7)
     save_checkpoint(tmp_path / "again.pt", with_pose_refiner(load_model_payload(refined), PoseRefiner(8, 8, 2)))
     assert load_model(tmp_path / "again.pt")[1].pose_refiner_iterations == 2
     assert refiner_main(["fit", "--checkpoint", str(chosen), "--data", str(synthetic_root), "--out",

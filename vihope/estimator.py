@@ -207,10 +207,11 @@ class ViHOPE:
 
 def load_estimator(path: str | os.PathLike | None = None, device: str | torch.device = "cpu",
                    num_threads: int | None = None, decode_voxels: bool = True, trace: bool = True,
-                   concurrent: bool = True) -> ViHOPE:
-    """Any checkpoint written by ``vihope-train`` as an estimator (see :meth:`ViHOPE.from_checkpoint`)."""
+                   concurrent: bool = True, refine_pose: bool = True) -> ViHOPE:
+    """Any checkpoint written by ``vihope-train`` as an estimator (see :meth:`ViHOPE.from_checkpoint`; a
+    benchmark suite's ``kind = "checkpoint"`` method passes its other keys here, ``refine_pose = false`` too)."""
     return ViHOPE.from_checkpoint(path, device=device, num_threads=num_threads, decode_voxels=decode_voxels,
-                                  trace=trace, concurrent=concurrent)
+                                  trace=trace, concurrent=concurrent, refine_pose=refine_pose)
 
 
 def example_frame(size: int = 64) -> VisuoTactileFrame:
