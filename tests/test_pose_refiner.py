@@ -14,8 +14,8 @@ from vihope.geometry import (angular_error, quat_from_rotvec, quat_multiply, qua
                              random_quaternion)
 from vihope.models import ModelConfig
 from vihope.models.inputs import MIN_POINTS
-from vihope.models.pose_refiner import (REFINER_SCALE, ROTATION_UNIT, TRANSLATION_UNIT, PoseRefiner, refiner_points,
-                                        stride_rows)
+from vihope.models.point_fusion import even_point_subset
+from vihope.models.pose_refiner import REFINER_SCALE, ROTATION_UNIT, TRANSLATION_UNIT, PoseRefiner, refiner_points
 from vihope.models.rotation import quat_from_rotvec_torch, quat_multiply_torch, quat_to_rotvec_torch
 from vihope.symmetry import Symmetry
 from vihope.train.refiner_fit import (RefinerInputs, fit_pose_refiner, perturbed, refined_poses, refiner_inputs,
@@ -24,17 +24,18 @@ from vihope.train.refiner_fit import (RefinerInputs, fit_pose_refiner, perturbed
 _X180 = (0.0, 1.0, 0.0, 0.0)
 
 
-def test_stride_rows_take_the_valid_rows_evenly_and_repeat_them_when_few():
+def test_centred_strides_take_the_valid_rows_evenly_and_repeat_them_when_few():
     valid = torch.zeros(3, 10, dtype=torch.bool)
     valid[0, [0, 2, 3, 7]] = True
     valid[1, :] = True
-    rows = stride_rows(valid, 8)
+    rows, ok = even_point_subset(valid, 8, centred=True)                       # the refiner's rows
     assert rows[0].tolist() == [0, 0, 2, 2, 3, 3, 7, 7]             # four valid rows, each twice, in order
     assert rows[1].tolist() == [0, 1, 3, 4, 5, 6, 8, 9]             # ten rows at strides of 10/8
-    assert rows[2].tolist() == [0] * 8                              # no valid row: row 0, for the caller to mask
-    assert stride_rows(valid, 2)[0].tolist() == [2, 7]
-    with pytest.raises(ValueError, match="count >= 1"):
-        stride_rows(valid, 0)
+    assert rows[2].tolist() == [0] * 8 and not ok[2].any()          # no valid row: row 0, marked invalid
+    assert even_point_subset(valid, 2, centred=True)[0][0].tolist() == [2, 7]
+    assert even_point_subset(valid, 2)[0][0].tolist() == [0, 3]     # not centred: each stride's start
+    with pytest.raises(ValueError, match="n >= 1"):
+        even_point_subset(valid, 0, centred=True)
 
 
 def test_refiner_points_put_the_cloud_in_the_estimates_object_frame():

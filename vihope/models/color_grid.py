@@ -25,7 +25,7 @@ from vihope.models.feature_kernels import binned_colors_kernel, kernel_array, po
 from vihope.models.inputs import PartialCloud, image_tensor
 
 __all__ = ["COLOR_GRID_CHANNELS", "color_grid_dim", "point_colors", "binned_colors", "visible_colors",
-           "color_grid_feature"]
+           "cloud_colors", "color_grid_feature"]
 
 #: Values per cell: mean R, G, B (ImageNet-normalised) and the fraction of the points in the cell.
 COLOR_GRID_CHANNELS = 4
@@ -75,13 +75,27 @@ def visible_colors(batch: dict[str, torch.Tensor], cloud: PartialCloud, image: t
     and :func:`point_colors`). Reads ``rgb_crop``, ``K`` and ``crop_box`` from ``batch``; ``image``:
     ``image_tensor(batch["rgb_crop"])`` when the caller has computed it already. The colour grid and
     the mode chooser (:mod:`vihope.models.mode_chooser`) read the same."""
+    points, visible, normalized = cloud.visible_depth()
+    return points, visible, normalized, _batch_point_colors(batch, points, image)
+
+
+def cloud_colors(batch: dict[str, torch.Tensor], cloud: PartialCloud, image: torch.Tensor | None = None
+                 ) -> torch.Tensor:
+    """``(B, N, 3)`` colours of every row of ``cloud``, tactile rows included (the pose refiner's input,
+    :mod:`vihope.models.pose_refiner`); the depth rows' are :func:`visible_colors`' own. ``batch`` and
+    ``image`` as there."""
+    return _batch_point_colors(batch, cloud.points, image)
+
+
+def _batch_point_colors(batch: dict[str, torch.Tensor], points: torch.Tensor, image: torch.Tensor | None
+                        ) -> torch.Tensor:
+    """:func:`point_colors` of ``points`` in ``batch``'s crop (``image``: its ``image_tensor``, or None)."""
     for key in ("rgb_crop", "K", "crop_box"):
         if key not in batch:
             raise ValueError(f"the colour grid needs batch key {key!r} (from vihope.preprocess.preprocess_frame); "
                              f"found keys {sorted(batch)}")
     image = image_tensor(batch["rgb_crop"]) if image is None else image
-    points, visible, normalized = cloud.visible_depth()
-    return points, visible, normalized, point_colors(points, image, batch["K"], batch["crop_box"])
+    return point_colors(points, image, batch["K"], batch["crop_box"])
 
 
 def color_grid_feature(batch: dict[str, torch.Tensor], cloud: PartialCloud, cells: int,

@@ -27,11 +27,18 @@ from vihope.models.pose_heads import head_outputs
 __all__ = ["PointFusionNet", "project_to_crop", "even_point_subset"]
 
 
-def even_point_subset(valid: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Indices ``(B, n)`` of ``n`` evenly spaced valid points per row (repeats when fewer), and their validity."""
+def even_point_subset(valid: torch.Tensor, n: int, centred: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices ``(B, n)`` of ``n`` evenly spaced valid points per row (repeats when fewer), and their validity.
+
+    The ``j``-th pick is valid point ``floor(j c / n)`` of a row's ``c``, or with ``centred`` the middle
+    of its stride, ``floor((j + 1/2) c / n)`` (the pose refiner's rows). A row without valid points gives
+    index 0, marked invalid."""
+    if valid.ndim != 2 or isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"even_point_subset expects (B, N) valid and n >= 1, got {tuple(valid.shape)} and {n!r}")
     order = torch.argsort((~valid).to(torch.int8), dim=1, stable=True)        # valid rows first, in order
     count = valid.sum(dim=1, keepdim=True)
-    pick = (torch.arange(n, device=valid.device)[None, :] * count) // n          # (B, n) in [0, count)
+    j = torch.arange(n, device=valid.device)[None, :]
+    pick = ((2 * j + 1) * count) // (2 * n) if centred else (j * count) // n    # (B, n) in [0, count)
     idx = order.gather(1, pick)
     return idx, valid.gather(1, idx)
 

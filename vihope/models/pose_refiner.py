@@ -18,7 +18,8 @@ face is the chooser's to fix, not a small correction's). Inference only (``ViHOP
 eval mode); frames with fewer than :data:`~vihope.models.inputs.MIN_POINTS` points keep their pose.
 
 Sampling: the ``points`` rows come from the cloud's valid rows (depth first, then tactile) at even
-strides (:func:`stride_rows`), so the same frame always gives the same rows.
+strides (:func:`~vihope.models.point_fusion.even_point_subset`, ``centred``), so the same frame always gives
+the same rows.
 
 Shapes: ``points (B, N, 3)`` camera frame m, ``valid (B, N)`` bool, ``is_tactile (B, N)`` bool,
 ``colors (B, N, 3)`` (the crop's colours in :func:`~vihope.models.inputs.image_tensor` units),
@@ -33,11 +34,11 @@ import torch
 from torch import nn
 
 from vihope.models.inputs import MIN_POINTS
+from vihope.models.point_fusion import even_point_subset
 from vihope.models.rotation import (canonical_quat_torch, quat_from_rotvec_torch, quat_multiply_torch,
                                     quat_to_matrix_torch)
 
-__all__ = ["REFINER_SCALE", "ROTATION_UNIT", "TRANSLATION_UNIT", "POINT_CHANNELS", "stride_rows", "refiner_points",
-           "PoseRefiner"]
+__all__ = ["REFINER_SCALE", "ROTATION_UNIT", "TRANSLATION_UNIT", "POINT_CHANNELS", "refiner_points", "PoseRefiner"]
 
 #: Metres per unit of the object-frame coordinates the refiner reads.
 REFINER_SCALE = 0.1
@@ -47,20 +48,9 @@ ROTATION_UNIT, TRANSLATION_UNIT = math.radians(5.0), 0.005
 POINT_CHANNELS = 7
 
 
-def stride_rows(valid: torch.Tensor, count: int) -> torch.Tensor:
-    """``(B, count)`` row indices into ``(B, N)`` ``valid``: the valid rows (in order) at even strides,
-    repeated when fewer than ``count`` (a row without valid points gives row 0, to be masked by the caller)."""
-    if valid.ndim != 2 or count < 1:
-        raise ValueError(f"stride_rows expects (B, N) valid and count >= 1, got {tuple(valid.shape)} and {count}")
-    order = torch.argsort((~valid).to(torch.int8), dim=1, stable=True)        # valid rows first, in order
-    have = valid.sum(dim=1, keepdim=True)
-    pos = ((torch.arange(count, device=valid.device)[None, :] + 0.5) * have / count).long()
-    return torch.gather(order, 1, pos.clamp(max=valid.shape[1] - 1))
-
-
 def refiner_points(points: torch.Tensor, valid: torch.Tensor, is_tactile: torch.Tensor, colors: torch.Tensor,
                    quaternion: torch.Tensor, position: torch.Tensor, count: int) -> torch.Tensor:
-    """``(B, count, 7)`` float32 refiner input: ``count`` rows (:func:`stride_rows`) in the object frame
+    """``(B, count, 7)`` float32 refiner input: ``count`` rows (even strides over the valid ones) in the object frame
     of the pose ``(quaternion, position)``, divided by :data:`REFINER_SCALE`, with colour and tactile flag."""
     b, n = valid.shape
     if points.shape != (b, n, 3) or is_tactile.shape != (b, n) or colors.shape != (b, n, 3) \
@@ -69,7 +59,7 @@ def refiner_points(points: torch.Tensor, valid: torch.Tensor, is_tactile: torch.
                          f"quaternion (B, 4), position (B, 3); got {tuple(points.shape)}, {tuple(valid.shape)}, "
                          f"{tuple(is_tactile.shape)}, {tuple(colors.shape)}, {tuple(quaternion.shape)}, "
                          f"{tuple(position.shape)}")
-    rows = stride_rows(valid, count)
+    rows = even_point_subset(valid, count, centred=True)[0]
     pick = lambda x: torch.gather(x, 1, rows[..., None].expand(-1, -1, x.shape[-1]))   # noqa: E731
     rot = quat_to_matrix_torch(quaternion.float())
     local = torch.einsum("bji,bnj->bni", rot, pick(points.float()) - position.float()[:, None, :]) / REFINER_SCALE

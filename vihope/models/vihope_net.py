@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
-from vihope.models.color_grid import color_grid_dim, color_grid_feature, point_colors, visible_colors
+from vihope.models.color_grid import cloud_colors, color_grid_dim, color_grid_feature, visible_colors
 from vihope.models.concurrency import run_on
 from vihope.models.config import ModelConfig
 from vihope.models.gan import LatentDiscriminator, LatentGenerator
@@ -98,9 +98,8 @@ class ViHOPENet(nn.Module):
         choosing = bool(cfg.mode_chooser) and not self.training
         refining = self.pose_refiner is not None and not self.training
         if refining:   # every row coloured once: the refiner's, and the depth rows' for the others
-            colors = point_colors(cloud.points, image, batch["K"], batch["crop_box"])
-            points, visible, normalized = cloud.visible_depth()
-            seen = (points, visible, normalized, colors[:, :cloud.depth_rows])
+            colors = cloud_colors(batch, cloud, image)
+            seen = (*cloud.visible_depth(), colors[:, :cloud.depth_rows])
             extra.update(cloud_points=cloud.points, cloud_valid=cloud.valid, cloud_tactile=cloud.is_tactile,
                          cloud_colors=colors)
         else:

@@ -31,8 +31,8 @@ from tqdm import tqdm
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.geometry import quat_conjugate, quat_multiply, quat_to_matrix, quat_to_rotvec
 from vihope.models import ModelConfig
-from vihope.models.color_grid import point_colors
-from vihope.models.inputs import image_tensor, partial_cloud
+from vihope.models.color_grid import cloud_colors
+from vihope.models.inputs import partial_cloud
 from vihope.models.pose_refiner import ROTATION_UNIT, TRANSLATION_UNIT, PoseRefiner, refiner_points
 from vihope.models.rotation import (quat_from_rotvec_torch, quat_multiply_torch, quat_to_matrix_torch,
                                     quat_to_rotvec_torch)
@@ -96,9 +96,8 @@ def refiner_inputs(model: nn.Module, dataset: VisuoTactileDataset, stored: int =
             out = model(batch, decode=False)
             q, t = out.get("unrefined_quaternion", out["quaternion"]), out.get("unrefined_position", out["position"])
             cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
-            colors = point_colors(cloud.points, image_tensor(batch["rgb_crop"]), batch["K"], batch["crop_box"])
-            cols["points"].append(refiner_points(cloud.points, cloud.valid, cloud.is_tactile, colors, q, t,
-                                                 stored).half())
+            cols["points"].append(refiner_points(cloud.points, cloud.valid, cloud.is_tactile,
+                                                 cloud_colors(batch, cloud), q, t, stored).half())
             cols["q"].append(q.double())
             cols["t"].append(t.double())
     q_est, t_est = torch.cat(cols["q"]).numpy(), torch.cat(cols["t"]).numpy()
