@@ -19,7 +19,9 @@ from the training objects, as the heads do.
 
 Options (release 24 uses both): ``label_side`` adds the cosine a crop CNN reads for which way the
 object's label side faces (:mod:`vihope.models.label_side`), and ``members`` averages the scores of
-several MLPs fitted under different seeds on the same inputs (:func:`merge_choosers`).
+several MLPs fitted under different seeds on the same inputs (:func:`merge_choosers`). In eval mode
+without gradients :meth:`ModeChooser.scores` reads only the first-layer columns of occupied grid cells
+(:mod:`vihope.models.sparse_members`; the same scores up to float summation order).
 
 Trained after the heads (:mod:`vihope.train.chooser_fit`, ``vihope-chooser fit``) on frames the heads never saw,
 by minimising the expected angular error of the softmax over the candidates. Inference only in the
@@ -42,6 +44,7 @@ from vihope.models.color_grid import binned_colors
 from vihope.models.label_side import LABEL_SIDE_COLUMNS, LabelSideNet, label_side_columns
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.models.rotation_modes import top_modes
+from vihope.models.sparse_members import SparseMembers
 
 if TYPE_CHECKING:
     from vihope.models.config import ModelConfig
@@ -108,6 +111,10 @@ class ModeChooser(nn.Module):
     sets them from the training features.
     """
 
+    #: In eval mode without gradients, score through :class:`~vihope.models.sparse_members.SparseMembers`
+    #: (False: the members' dense layers, as in training; for checks).
+    sparse_inference: bool = True
+
     def __init__(self, cells: int, candidates: int, extent: float, dropout: float = 0.1,
                  label_side: bool = False, members: int = 1) -> None:
         super().__init__()
@@ -150,11 +157,25 @@ class ModeChooser(nn.Module):
         if features.ndim != 3 or features.shape[2] != self.feature_dim or valid.shape != features.shape[:2]:
             raise ValueError(f"ModeChooser.scores expects (B, K, {self.feature_dim}) features and (B, K) valid, got "
                              f"{tuple(features.shape)} and {tuple(valid.shape)}")
+        if self.sparse_inference and not self.training and not torch.is_grad_enabled():
+            b, k, f = features.shape
+            s = self._sparse_members().scores(features.reshape(b * k, f).float()).reshape(b, k)
+            return s.masked_fill(~valid, float("-inf"))
         x = (features - self.input_mean) / self.input_std
         s = self.net(x)[..., 0]
         for net in self.extra_nets:
             s = s + net(x)[..., 0]
         return (s / self.members).masked_fill(~valid, float("-inf"))
+
+    def _sparse_members(self) -> SparseMembers:
+        """The members' inference path over occupied columns (:mod:`vihope.models.sparse_members`), rebuilt
+        when a member module or the standardisation buffers are replaced."""
+        source = (self.net, *self.extra_nets, self.input_mean, self.input_std)
+        cached = self.__dict__.get("_sparse_cache")
+        if cached is None or len(cached[0]) != len(source) or any(a is not b for a, b in zip(cached[0], source)):
+            cached = (source, SparseMembers(source[:-2], self.input_mean, self.input_std))
+            self.__dict__["_sparse_cache"] = cached
+        return cached[1]
 
     @torch.no_grad()
     def forward(self, probs: torch.Tensor, bins: int, position: torch.Tensor, points: torch.Tensor,
