@@ -12,8 +12,9 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.manifest import OBJECTS_NAME, read_objects, write_objects
 from vihope.data.synthetic import render_frame, synthetic_objects
 from vihope.models import ModelConfig
-from vihope.models.label_side import (LABEL_SIDE_COLUMNS, LabelSideNet, label_cosines, label_side_columns,
-                                      label_side_crops)
+from vihope.models.label_side import (LABEL_SIDE_COLUMNS, LabelSideNet, fused_crop_cnns, label_cosines,
+                                      label_side_columns, label_side_crops)
+from vihope.models.fusion import fuse_batchnorm
 from vihope.models.mode_chooser import chooser_feature_dim
 from vihope.train.chooser_fit import chooser_inputs, chooser_scores
 from vihope.train.label_side_fit import cross_fit_label_side, label_side_data, label_side_inputs
@@ -56,6 +57,43 @@ def test_columns_append_the_cosine_and_the_cosine_times_each_view_direction():
     assert torch.allclose(out[..., -3:], f[..., 4:7] * c[:, None, None])      # view: after the 4 G^3 grid values
     with pytest.raises(ValueError, match="one cosine per frame"):
         label_side_columns(f, c[:4], cells)
+
+
+def _net_with_statistics(seed: int) -> LabelSideNet:
+    """A LabelSideNet with random weights and batch-norm statistics away from (0, 1), in eval mode."""
+    torch.manual_seed(seed)
+    net = LabelSideNet(folds=3, width=8)
+    for bn in (m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)):
+        bn.running_mean.uniform_(-0.2, 0.2)
+        bn.running_var.uniform_(0.5, 2.0)
+        bn.weight.data.uniform_(0.5, 1.5)
+        bn.bias.data.uniform_(-0.1, 0.1)
+    return net.eval()
+
+
+def test_fused_cnns_give_each_cnns_output_and_follow_weight_changes():
+    net = _net_with_statistics(0)
+    crops = torch.randint(0, 256, (3, 4, 32, 32), dtype=torch.uint8, generator=torch.Generator().manual_seed(1))
+    x = net.as_input(crops)
+    with torch.no_grad():
+        separate = torch.stack([cnn(x)[:, 0] for cnn in net.cnns], dim=1)
+        assert torch.allclose(fused_crop_cnns(net.cnns)(x), separate, atol=1e-5)
+        fused = net(crops)                                     # eval, no gradients: the fused network
+        net.fused_inference = False
+        plain = net(crops)
+        net.fused_inference = True
+        assert torch.allclose(fused, plain, atol=1e-6) and torch.allclose(plain, torch.tanh(separate).mean(1))
+        assert torch.allclose(fuse_batchnorm(net)(crops), plain, atol=1e-6)   # the estimator's copy, BN folded
+        net.cnns[1][1].running_mean.add_(0.5)                  # in place, as a checkpoint load copies
+        net.fused_inference = False
+        changed = net(crops)
+        net.fused_inference = True
+        assert not torch.allclose(changed, plain) and torch.allclose(net(crops), changed, atol=1e-6)
+    net.train()                                                 # training: the separate CNNs, with gradients
+    net(crops).sum().backward()
+    assert net.cnns[0][0].weight.grad is not None
+    with pytest.raises(ValueError, match="expects crop_cnn networks"):
+        fused_crop_cnns([torch.nn.Sequential(torch.nn.Conv2d(4, 2, 3))])
 
 
 def test_objects_npz_keeps_label_axes_and_older_folders_read_as_none(tmp_path):

@@ -88,3 +88,29 @@ def test_bad_shapes_and_members_are_refused():
         members.scores(torch.zeros(2, 3, 274))
     with pytest.raises(ValueError, match="three Linear layers"):
         SparseMembers([torch.nn.Sequential(torch.nn.Linear(4, 1))], torch.zeros(4), torch.ones(4))
+
+
+def test_derived_weights_follow_a_dtype_move_and_a_deep_copy():
+    import copy
+
+    from vihope.models.derived_weights import DerivedWeights
+
+    builds = []
+
+    def total(module: torch.nn.Module) -> torch.Tensor:
+        builds.append(1)
+        return sum(p.sum() for p in module.parameters())
+
+    lin = torch.nn.Linear(3, 2)
+    derived = DerivedWeights(total)
+    first = derived.get(lin)
+    assert derived.get(lin) is first and len(builds) == 1              # unchanged weights: the cached value
+    lin.double()                                                         # Module.to swaps param.data
+    assert derived.get(lin).dtype == torch.float64 and len(builds) == 2
+    twin = copy.deepcopy(lin)
+    twin.weight.data.mul_(2.0)
+    assert torch.allclose(derived.get(twin), total(twin))                # a copy's own weights, not the cache
+    chooser = _chooser().double()
+    x, valid = _features(3, 20), torch.ones(1, 3, dtype=torch.bool)
+    with torch.no_grad():
+        assert torch.allclose(chooser.scores(x, valid), _dense(chooser, x, valid), rtol=1e-9, atol=1e-9)

@@ -24,11 +24,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from vihope.models.derived_weights import DerivedWeights
 from vihope.models.point_fusion import project_to_crop
 from vihope.models.rotation import quat_to_matrix_torch
 
 __all__ = ["LABEL_SIDE_FOLDS", "LABEL_SIDE_WIDTH", "LABEL_SIDE_COLUMNS", "label_side_crops", "label_side_columns",
-           "label_cosines", "crop_cnn", "LabelSideNet"]
+           "label_cosines", "crop_cnn", "fused_crop_cnns", "LabelSideNet"]
 
 #: CNNs of the cross-fit (each trained on the trajectories of one fold).
 LABEL_SIDE_FOLDS = 2
@@ -87,12 +88,70 @@ def crop_cnn(width: int = LABEL_SIDE_WIDTH, out: int = 1) -> nn.Sequential:
                          nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(4 * w, out))
 
 
+def _folded(conv: nn.Conv2d, bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    """``conv`` then ``bn`` (a batch norm, eval statistics; or an identity, where one was folded already)
+    as one convolution's weight and bias."""
+    if not isinstance(bn, nn.BatchNorm2d):
+        return conv.weight, conv.bias
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    return conv.weight * scale[:, None, None, None], (conv.bias - bn.running_mean) * scale + bn.bias
+
+
+def _crop_cnn_parts(cnn: nn.Sequential) -> tuple[list[tuple[nn.Conv2d, nn.Module]], list[nn.Linear]]:
+    """``[(conv, the module after it)]`` and the linear layers of a :func:`crop_cnn` (its batch norms may
+    have been folded into identities, as :func:`vihope.models.fusion.fuse_batchnorm` does)."""
+    mods = list(cnn)
+    convs = [(m, mods[i + 1]) for i, m in enumerate(mods[:-1]) if isinstance(m, nn.Conv2d)]
+    return convs, [m for m in mods if isinstance(m, nn.Linear)]
+
+
+@torch.no_grad()
+def fused_crop_cnns(cnns: "list[nn.Sequential] | nn.ModuleList") -> nn.Sequential:
+    """``K`` :func:`crop_cnn` networks (eval mode) as one: ``(B, 4, S, S)`` -> ``(B, K)``, column ``k``
+    network ``k``'s output to float rounding (each batch norm folded into its convolution, the first
+    convolution's filters stacked, the later ones grouped ``K`` ways, the last linear block-diagonal).
+    At batch 1 it runs a third of the operations of ``K`` separate calls (session 38: 0.83 -> 0.56 ms
+    for release 25's two CNNs, caches evicted between calls)."""
+    parts = [_crop_cnn_parts(c) for c in cnns]
+    k = len(parts)
+    if k == 0 or any(len(p[0]) != len(parts[0][0]) or not p[0] or len(p[1]) != 1 or p[1][0].out_features != 1
+                     for p in parts):
+        raise ValueError("fused_crop_cnns expects crop_cnn networks (conv + batch norm blocks, one linear to 1 output)")
+    layers: list[nn.Module] = []
+    for j, (first, _) in enumerate(parts[0][0]):
+        weights, biases = zip(*[_folded(*p[0][j]) for p in parts])
+        conv = nn.Conv2d(first.in_channels * (1 if j == 0 else k), first.out_channels * k, first.kernel_size,
+                         first.stride, first.padding, groups=1 if j == 0 else k)
+        conv.weight.copy_(torch.cat(weights))
+        conv.bias.copy_(torch.cat(biases))
+        layers += [conv, nn.ReLU()]
+    width = parts[0][1][0].in_features
+    linear = nn.Linear(width * k, k)
+    linear.weight.zero_()
+    for i, p in enumerate(parts):
+        linear.weight[i, i * width:(i + 1) * width] = p[1][0].weight[0]
+    linear.bias.copy_(torch.cat([p[1][0].bias for p in parts]))
+    return nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten(), linear).eval()
+
+
+def _fuse(net: "LabelSideNet") -> nn.Sequential:
+    return fused_crop_cnns(net.cnns)
+
+
 class LabelSideNet(nn.Module):
-    """:data:`LABEL_SIDE_FOLDS` crop CNNs; :meth:`forward` is the mean of their ``tanh`` outputs."""
+    """:data:`LABEL_SIDE_FOLDS` crop CNNs; :meth:`forward` is the mean of their ``tanh`` outputs.
+
+    In eval mode without gradients :meth:`forward` runs them as one network (:func:`fused_crop_cnns`,
+    rebuilt whenever the weights change: :class:`~vihope.models.derived_weights.DerivedWeights`);
+    ``fused_inference = False`` keeps the separate CNNs (for checks)."""
+
+    #: In eval mode without gradients, run the CNNs as one fused network.
+    fused_inference: bool = True
 
     def __init__(self, folds: int = LABEL_SIDE_FOLDS, width: int = LABEL_SIDE_WIDTH) -> None:
         super().__init__()
         self.cnns = nn.ModuleList([crop_cnn(width) for _ in range(folds)])
+        self._fused = DerivedWeights(_fuse)
 
     @staticmethod
     def as_input(crops: torch.Tensor) -> torch.Tensor:
@@ -109,4 +168,6 @@ class LabelSideNet(nn.Module):
     def forward(self, crops: torch.Tensor) -> torch.Tensor:
         """``(B,)`` mean ``c`` of the CNNs."""
         x = self.as_input(crops)
+        if self.fused_inference and not self.training and not torch.is_grad_enabled():
+            return torch.tanh(self._fused.get(self)(x)).mean(1)
         return torch.stack([torch.tanh(cnn(x)[:, 0]) for cnn in self.cnns]).mean(0)

@@ -41,6 +41,7 @@ import torch
 from torch import nn
 
 from vihope.models.color_grid import binned_colors
+from vihope.models.derived_weights import DerivedWeights
 from vihope.models.label_side import LABEL_SIDE_COLUMNS, LabelSideNet, label_side_columns
 from vihope.models.rotation import quat_to_matrix_torch
 from vihope.models.rotation_modes import top_modes
@@ -84,6 +85,10 @@ def candidate_features(modes: torch.Tensor, descriptors: torch.Tensor, position:
     desc = descriptors.double()
     parts = [grid.double(), view_obj, rot.reshape(b, k, 9), desc, desc - desc[:, :1]]
     return torch.cat(parts, dim=2).float()
+
+
+def _pack_members(chooser: "ModeChooser") -> SparseMembers:
+    return SparseMembers((chooser.net, *chooser.extra_nets), chooser.input_mean, chooser.input_std)
 
 
 def mode_candidates(probs: torch.Tensor, bins: int, count: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -132,6 +137,7 @@ class ModeChooser(nn.Module):
                                  nn.Linear(h2, 1))
         self.net = mlp()
         self.extra_nets = nn.ModuleList([mlp() for _ in range(members - 1)])
+        self._sparse_cache = DerivedWeights(_pack_members)
 
     @staticmethod
     def from_config(config: "ModelConfig") -> "ModeChooser | None":
@@ -159,7 +165,7 @@ class ModeChooser(nn.Module):
                              f"{tuple(features.shape)} and {tuple(valid.shape)}")
         if self.sparse_inference and not self.training and not torch.is_grad_enabled():
             b, k, f = features.shape
-            s = self._sparse_members().scores(features.reshape(b * k, f).float()).reshape(b, k)
+            s = self._sparse_members().scores(features.reshape(b * k, f)).reshape(b, k)
             return s.masked_fill(~valid, float("-inf"))
         x = (features - self.input_mean) / self.input_std
         s = self.net(x)[..., 0]
@@ -168,14 +174,9 @@ class ModeChooser(nn.Module):
         return (s / self.members).masked_fill(~valid, float("-inf"))
 
     def _sparse_members(self) -> SparseMembers:
-        """The members' inference path over occupied columns (:mod:`vihope.models.sparse_members`), rebuilt
-        when a member module or the standardisation buffers are replaced."""
-        source = (self.net, *self.extra_nets, self.input_mean, self.input_std)
-        cached = self.__dict__.get("_sparse_cache")
-        if cached is None or len(cached[0]) != len(source) or any(a is not b for a, b in zip(cached[0], source)):
-            cached = (source, SparseMembers(source[:-2], self.input_mean, self.input_std))
-            self.__dict__["_sparse_cache"] = cached
-        return cached[1]
+        """The members' inference path over occupied columns (:mod:`vihope.models.sparse_members`),
+        packed again whenever the chooser's weights change."""
+        return self._sparse_cache.get(self)
 
     @torch.no_grad()
     def forward(self, probs: torch.Tensor, bins: int, position: torch.Tensor, points: torch.Tensor,

@@ -15,8 +15,8 @@ dense scores). The members' layers are packed so that one product serves all of 
 this reads about a fourteenth of the 9.6 MB the dense first layers read per call; when more than
 half the columns are occupied (large batches) the packed dense product runs instead.
 
-Weights are packed on first use and again whenever a parameter or the standardisation changes
-(load, fit, merge): :meth:`SparseMembers.scores` checks a key of their versions and storage.
+``ModeChooser`` keeps one, rebuilt whenever its weights change
+(:class:`~vihope.models.derived_weights.DerivedWeights`).
 
 Shapes: ``features (R, F)`` raw (unstandardised) rows, one per candidate; scores ``(R,)``, the mean over
 members of each member's last layer, as :meth:`~vihope.models.mode_chooser.ModeChooser.scores`.
@@ -45,40 +45,28 @@ def _member_layers(net: nn.Sequential) -> tuple[nn.Linear, nn.Linear, nn.Linear]
 
 
 class SparseMembers:
-    """Inference-only evaluation of a chooser's member MLPs (module docstring); not an ``nn.Module``, it
-    holds no state of its own beyond a cache of the packed weights.
+    """Inference-only evaluation of a chooser's member MLPs (module docstring): the members' weights
+    packed once at construction (a copy: build a new one after the weights change, as
+    :class:`~vihope.models.derived_weights.DerivedWeights` does for ``ModeChooser``).
 
     Args:
-        members: the member MLPs (``ModeChooser.net`` and ``extra_nets``), in eval mode when called.
+        members: the member MLPs (``ModeChooser.net`` and ``extra_nets``).
         mean, std: ``(F,)`` the chooser's input standardisation buffers.
     """
 
+    @torch.no_grad()
     def __init__(self, members: Sequence[nn.Sequential], mean: torch.Tensor, std: torch.Tensor) -> None:
-        self.layers = [_member_layers(m) for m in members]
-        self.mean, self.std = mean, std
-        self._key: tuple | None = None
-
-    def _tensors(self) -> list[torch.Tensor]:
-        return [self.mean, self.std] + [p for layers in self.layers for layer in layers for p in layer.parameters()]
-
-    def _pack(self) -> None:
-        """``w1 (F, M H1)`` (rows contiguous, for gathering columns), ``b0 (M H1)`` with the empty-input
-        constant folded in, ``w2 (M, H1, H2)``, ``b2 (M, 1, H2)``, ``w3 (M, H2, 1)``, ``b3 (M,)``."""
-        with torch.no_grad():
-            zero = (0.0 - self.mean) / self.std                                    # x of an all-zero feature row
-            w1 = torch.cat([l1.weight for l1, _, _ in self.layers], dim=0)          # (M H1, F)
-            b1 = torch.cat([l1.bias for l1, _, _ in self.layers])
-            self.zero = zero
-            self.w1 = w1.t().contiguous()
-            self.b0 = b1 + w1 @ zero
-            self.w2 = torch.stack([l2.weight.t() for _, l2, _ in self.layers]).contiguous()
-            self.b2 = torch.stack([l2.bias for _, l2, _ in self.layers])[:, None, :]
-            self.w3 = torch.stack([l3.weight.t() for _, _, l3 in self.layers]).contiguous()
-            self.b3 = torch.cat([l3.bias for _, _, l3 in self.layers])
-        self._key = self._current_key()
-
-    def _current_key(self) -> tuple:
-        return tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in self._tensors())
+        layers = [_member_layers(m) for m in members]
+        self.members = len(layers)
+        self.mean, self.std = mean.detach().clone(), std.detach().clone()
+        self.zero = (0.0 - self.mean) / self.std                                    # x of an all-zero feature
+        w1 = torch.cat([l1.weight for l1, _, _ in layers], dim=0)                    # (M H1, F)
+        self.w1 = w1.t().contiguous()                                              # (F, M H1): rows gathered
+        self.b0 = torch.cat([l1.bias for l1, _, _ in layers]) + w1 @ self.zero      # empty-input constant folded
+        self.w2 = torch.stack([l2.weight.t() for _, l2, _ in layers]).contiguous()  # (M, H1, H2)
+        self.b2 = torch.stack([l2.bias for _, l2, _ in layers])[:, None, :]         # (M, 1, H2)
+        self.w3 = torch.stack([l3.weight.t() for _, _, l3 in layers]).contiguous()  # (M, H2, 1)
+        self.b3 = torch.cat([l3.bias for _, _, l3 in layers])                       # (M,)
 
     @torch.no_grad()
     def scores(self, features: torch.Tensor) -> torch.Tensor:
@@ -86,16 +74,14 @@ class SparseMembers:
         if features.ndim != 2 or features.shape[1] != self.mean.shape[0]:
             raise ValueError(f"SparseMembers.scores expects (R, {self.mean.shape[0]}) features, got "
                              f"{tuple(features.shape)}")
-        if self._key != self._current_key():
-            self._pack()
-        members = len(self.layers)
+        features = features.to(self.w1.dtype)
         occupied = (features != 0).any(dim=0).nonzero()[:, 0]
         if len(occupied) > DENSE_FRACTION * features.shape[1]:
             h1 = self.b0 + ((features - self.mean) / self.std - self.zero) @ self.w1
         else:
             x = (features[:, occupied] - self.mean[occupied]) / self.std[occupied] - self.zero[occupied]
             h1 = torch.addmm(self.b0, x, self.w1.index_select(0, occupied))
-        h1 = h1.clamp_min(0.0).reshape(len(features), members, -1).transpose(0, 1)        # (M, R, H1)
+        h1 = h1.clamp_min(0.0).reshape(len(features), self.members, -1).transpose(0, 1)   # (M, R, H1)
         h2 = torch.baddbmm(self.b2, h1, self.w2).clamp_min(0.0)                           # (M, R, H2)
         out = torch.bmm(h2, self.w3)[..., 0] + self.b3[:, None]                           # (M, R)
         return out.mean(dim=0)
