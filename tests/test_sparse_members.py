@@ -114,3 +114,21 @@ def test_derived_weights_follow_a_dtype_move_and_a_deep_copy():
     x, valid = _features(3, 20), torch.ones(1, 3, dtype=torch.bool)
     with torch.no_grad():
         assert torch.allclose(chooser.scores(x, valid), _dense(chooser, x, valid), rtol=1e-9, atol=1e-9)
+
+
+def test_the_estimators_copy_freezes_the_packed_members_and_fused_cnns():
+    from vihope.models.fusion import inference_copy
+
+    torch.manual_seed(0)
+    holder = torch.nn.ModuleList([ModeChooser(4, 3, 0.1, label_side=True, members=2)]).eval()
+    frozen = inference_copy(holder)[0]
+    x, valid = _features(3, 20), torch.ones(1, 3, dtype=torch.bool)
+    x = torch.cat([x, torch.rand(1, 3, 4)], dim=2)                 # the label-side columns
+    crops = torch.randint(0, 256, (1, 4, 32, 32), dtype=torch.uint8)
+    with torch.no_grad():
+        before, cos = frozen.scores(x, valid), frozen.label_side(crops)
+        assert torch.allclose(before, _dense(holder[0], x, valid), rtol=1e-5, atol=1e-5)
+        holder[0].label_side.fused_inference = False
+        assert torch.allclose(cos, holder[0].label_side(crops), atol=1e-6)
+        frozen.net[0].bias.add_(1.0)                                 # frozen: later changes are not seen
+        assert torch.equal(frozen.scores(x, valid), before)

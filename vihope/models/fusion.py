@@ -13,6 +13,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from vihope.models.head_ensemble import PoseHeadEnsemble
 from vihope.models.image_encoder import BasicBlock
+from vihope.models.mode_chooser import ModeChooser
 
 __all__ = ["fuse_batchnorm", "inference_copy"]
 
@@ -41,10 +42,11 @@ def fuse_batchnorm(model: nn.Module) -> nn.Module:
 
 
 def inference_copy(model: nn.Module) -> nn.Module:
-    """:func:`fuse_batchnorm` of ``model``, with every :class:`PoseHeadEnsemble` in it frozen
-    (:meth:`PoseHeadEnsemble.freeze`): for inference only, as it will not see later weight changes."""
+    """:func:`fuse_batchnorm` of ``model``, with every :class:`PoseHeadEnsemble` and
+    :class:`~vihope.models.mode_chooser.ModeChooser` in it frozen (their ``freeze``: packed weights
+    built once, no weight checks per call): for inference only, as it will not see later weight changes."""
     copy_ = fuse_batchnorm(model)
     for mod in copy_.modules():
-        if isinstance(mod, PoseHeadEnsemble):
+        if isinstance(mod, (PoseHeadEnsemble, ModeChooser)):
             mod.freeze()
     return copy_

@@ -153,6 +153,10 @@ class LabelSideNet(nn.Module):
         self.cnns = nn.ModuleList([crop_cnn(width) for _ in range(folds)])
         self._fused = DerivedWeights(_fuse)
 
+    def freeze(self) -> None:
+        """Fuse the CNNs now and keep the fused network for good (later weight changes are not seen)."""
+        self._fused.freeze(self)
+
     @staticmethod
     def as_input(crops: torch.Tensor) -> torch.Tensor:
         """uint8 ``(B, 4, S, S)`` -> float in [-0.5, 0.5]."""

@@ -173,6 +173,14 @@ class ModeChooser(nn.Module):
             s = s + net(x)[..., 0]
         return (s / self.members).masked_fill(~valid, float("-inf"))
 
+    def freeze(self) -> None:
+        """For an inference-only copy: pack the members (and fuse the label-side CNNs) now and keep them
+        for good, without checking the weights on each call (:meth:`DerivedWeights.freeze`; later weight
+        changes are not seen). :func:`vihope.models.fusion.inference_copy` freezes the estimator's copy."""
+        self._sparse_cache.freeze(self)
+        if self.label_side is not None:
+            self.label_side.freeze()
+
     def _sparse_members(self) -> SparseMembers:
         """The members' inference path over occupied columns (:mod:`vihope.models.sparse_members`),
         packed again whenever the chooser's weights change."""
