@@ -6,8 +6,8 @@ between calls (the weights then come from memory, as in the pipeline, where the 
 between two chooser calls). ``vihope-bench latency --stages`` gives the chooser's stage in the pipeline.
 The MLP scores are timed both ways: over the occupied columns only (inference,
 :mod:`vihope.models.sparse_members`) and through the dense layers. The features are random in
-``--occupied`` of the colour grid's columns (validation's median, session 38: 120 of 2,048 grid
-columns; the 22 others always) and 0 elsewhere, as an empty cell's are. Session 38, release 25:
+``--occupied`` of the colour grid's columns (by default validation's median share, session 38: 120 of
+release 25's 2,048 grid columns; the 22 others always) and 0 elsewhere, as an empty cell's are. Session 38, release 25:
 
     python scripts/chooser_latency.py -n 200
 """
@@ -44,7 +44,8 @@ def main() -> None:
     p.add_argument("--checkpoint", default=None, help="checkpoint with a mode chooser (default: the shipped one)")
     p.add_argument("-n", type=int, default=200, help="timed calls per part")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--occupied", type=int, default=120, help="nonzero colour-grid columns of the features")
+    p.add_argument("--occupied", type=int, default=None,
+                   help="nonzero colour-grid columns of the features (default: validation's median share, 120/2048)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     chooser = chooser_from_payload(load_model_payload(resolve_checkpoint(args.checkpoint)))
@@ -52,6 +53,8 @@ def main() -> None:
         raise SystemExit("the checkpoint holds no mode chooser")
     gen = torch.Generator().manual_seed(0)
     grid = 4 * chooser.cells ** 3
+    if args.occupied is None:
+        args.occupied = round(grid * 120 / 2048)
     if not 0 <= args.occupied <= grid:
         raise SystemExit(f"--occupied must be in [0, {grid}], got {args.occupied}")
     features = torch.randn(1, chooser.candidates, chooser.feature_dim, generator=gen)
