@@ -154,6 +154,18 @@ cp assets/checkpoints/vihope_default.pt $R/vihope_r24.pt
 vihope-refiner fit --checkpoint $R/vihope_r24.pt --out assets/checkpoints/vihope_default.pt --epochs 10 --seed 0 \
              --max-deg 25 --augment-deg 5 --stored 256 \
              --data $extras,data/vihope_extra2040,data/vihope_extra2160,data/vihope_extra2280,data/vihope_extra2400,data/vihope_extra2520,data/vihope_extra2640,data/vihope_extra2760,data/vihope_extra2880
+# release 26 (session 38): release 25 with its pose refiner refitted on the same sixteen clean batches plus four
+# train-only batches through the sensor-noise suite's sensor (seeds 3120-3359, 3600-3839); everything else unchanged
+noisy=""
+for extra in 3120 3240 3600 3720; do
+  vihope-data generate --out data/vihope_noise$extra --workers 2 --seed $extra --splits train \
+             --depth-noise 0.002 --depth-dropout 0.02 --mask-noise 0.3
+  noisy="$noisy,data/vihope_noise$extra"
+done
+cp assets/checkpoints/vihope_default.pt $R/vihope_r25.pt
+vihope-refiner fit --checkpoint $R/vihope_r25.pt --out assets/checkpoints/vihope_default.pt --epochs 10 --seed 0 \
+             --max-deg 25 --augment-deg 5 --stored 256 \
+             --data $extras,data/vihope_extra2040,data/vihope_extra2160,data/vihope_extra2280,data/vihope_extra2400,data/vihope_extra2520,data/vihope_extra2640,data/vihope_extra2760,data/vihope_extra2880$noisy
 # ship_best_snapshot RUN NAME: copy RUN's snapshot after the end-to-end stage or after the refit, whichever
 # has the lower Angular-S on the whole validation split, to assets/checkpoints/NAME.pt
 ship_best_snapshot() {
