@@ -27,8 +27,8 @@ import time
 import numpy as np
 import torch
 
-from vihope.checkpoint import load_model_payload, model_from_payload, resolve_checkpoint, save_checkpoint
-from vihope.cli.post_heads import add_fit_arguments, eval_pairs
+from vihope.checkpoint import load_model_payload, model_from_payload, resolve_checkpoint
+from vihope.cli.post_heads import add_fit_arguments, eval_pairs, run_checkpoint_command
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import clustered_mean_ci95
 from vihope.models.config import MAX_COLOR_GRID
@@ -168,21 +168,15 @@ def _fit(args: argparse.Namespace, command: str) -> tuple[dict, str]:
     return payload, f"{args.candidates}-mode chooser, {args.cells}^3 cells, trained in {seconds:.0f} s"
 
 
+def _run(args: argparse.Namespace, command: str) -> tuple[dict, str]:
+    if args.command == "merge":
+        payload = _merge(args, command)
+        return payload, f"a chooser of {payload['model_config']['mode_chooser_members']} MLPs"
+    return _fit(args, command)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    command = " ".join(["vihope-chooser", *(argv if argv is not None else sys.argv[1:])])
-    try:
-        if args.command == "merge":
-            payload = _merge(args, command)
-            done = f"a chooser of {payload['model_config']['mode_chooser_members']} MLPs"
-        else:
-            payload, done = _fit(args, command)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"vihope-chooser: {e}", file=sys.stderr)
-        return 2
-    save_checkpoint(args.out, payload)
-    print(f"wrote {args.out}: {done}")
-    return 0
+    return run_checkpoint_command("vihope-chooser", build_parser(), argv, _run)
 
 
 if __name__ == "__main__":

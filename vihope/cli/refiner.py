@@ -21,8 +21,8 @@ import time
 import numpy as np
 import torch
 
-from vihope.checkpoint import load_model_payload, model_from_payload, resolve_checkpoint, save_checkpoint
-from vihope.cli.post_heads import add_fit_arguments, eval_pairs
+from vihope.checkpoint import load_model_payload, model_from_payload, resolve_checkpoint
+from vihope.cli.post_heads import add_fit_arguments, eval_pairs, run_checkpoint_command
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.metrics import clustered_mean_ci95
 from vihope.train.refiner_fit import (RefinerInputs, fit_pose_refiner, refined_poses, refiner_inputs,
@@ -113,16 +113,7 @@ def _fit(args: argparse.Namespace, command: str) -> tuple[dict, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    command = " ".join(["vihope-refiner", *(argv if argv is not None else sys.argv[1:])])
-    try:
-        payload, done = _fit(args, command)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"vihope-refiner: {e}", file=sys.stderr)
-        return 2
-    save_checkpoint(args.out, payload)
-    print(f"wrote {args.out}: {done}")
-    return 0
+    return run_checkpoint_command("vihope-refiner", build_parser(), argv, _fit)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ Example::
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,7 +32,7 @@ from vihope.models.color_grid import visible_colors
 from vihope.models.inputs import partial_cloud
 from vihope.models.label_side import LabelSideNet
 from vihope.models.mode_chooser import ModeChooser, candidate_features, mode_candidates
-from vihope.train.rows import concat_rows
+from vihope.train.rows import RowTable
 from vihope.train.validate import angular_sym_errors, eval_mode
 
 __all__ = ["FEATURE_DTYPES", "ChooserInputs", "chooser_inputs", "fit_mode_chooser", "chooser_scores", "chosen_errors",
@@ -43,7 +43,7 @@ FEATURE_DTYPES = {"float32": torch.float32, "float16": torch.float16}
 
 
 @dataclass(frozen=True)
-class ChooserInputs:
+class ChooserInputs(RowTable):
     """Per frame: ``features (N, K, F)`` float32 or float16 (storage only: the fit and the scoring
     compute in float32), ``errors (N, K)`` Angular-S (deg) of each mode, ``valid (N, K)`` bool,
     ``object_id (N,)``, ``traj_seed (N,)``."""
@@ -53,14 +53,6 @@ class ChooserInputs:
     valid: torch.Tensor
     object_id: np.ndarray
     traj_seed: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.features.shape[0])
-
-    @staticmethod
-    def concat(parts: "Sequence[ChooserInputs]") -> "ChooserInputs":
-        """The rows of several, in order."""
-        return concat_rows(ChooserInputs, parts)
 
 
 @torch.no_grad()

@@ -17,8 +17,8 @@ completion path is frozen, so they cannot change).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
-from typing import Callable, Sequence
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -28,6 +28,7 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.data.library import ObjectLibrary
 from vihope.models.pose_heads import head_outputs
 from vihope.train.config import TrainConfig
+from vihope.train.rows import RowTable
 from vihope.train.stages import pose_loss
 from vihope.train.validate import eval_mode, mean_scores, score_predictions
 
@@ -36,7 +37,7 @@ __all__ = ["HeadFeatureCache", "supports_feature_cache", "head_feature_cache", "
 
 
 @dataclass(frozen=True)
-class HeadFeatureCache:
+class HeadFeatureCache(RowTable):
     """Frozen pose-head inputs of one split.
 
     Attributes:
@@ -49,14 +50,6 @@ class HeadFeatureCache:
     sigma: torch.Tensor
     pose: torch.Tensor
     object_id: torch.Tensor
-
-    def __len__(self) -> int:
-        return int(self.features.shape[0])
-
-    @staticmethod
-    def concat(caches: "Sequence[HeadFeatureCache]") -> "HeadFeatureCache":
-        """The rows of several caches, in order."""
-        return HeadFeatureCache(*(torch.cat([getattr(c, f.name) for c in caches]) for f in fields(HeadFeatureCache)))
 
     def batch(self, indices: torch.Tensor) -> dict[str, torch.Tensor]:
         """Rows ``indices`` as the keys the pose loss reads (``pose``, ``object_id``) plus the heads' inputs."""

@@ -37,7 +37,7 @@ from vihope.models.pose_refiner import ROTATION_UNIT, TRANSLATION_UNIT, PoseRefi
 from vihope.models.rotation import (quat_from_rotvec_torch, quat_multiply_torch, quat_to_matrix_torch,
                                     quat_to_rotvec_torch)
 from vihope.symmetry import Symmetry, fold_to_reference
-from vihope.train.rows import concat_rows
+from vihope.train.rows import RowTable
 from vihope.train.validate import angular_sym_errors, eval_mode
 
 __all__ = ["RefinerInputs", "residual_targets", "refiner_inputs", "perturbed", "fit_pose_refiner",
@@ -45,7 +45,7 @@ __all__ = ["RefinerInputs", "residual_targets", "refiner_inputs", "perturbed", "
 
 
 @dataclass(frozen=True)
-class RefinerInputs:
+class RefinerInputs(RowTable):
     """Per frame: ``points (N, S, 7)`` float16 refiner rows at the estimate, ``target (N, 6)`` float32
     residual in output units, ``angle (N,)`` the estimate's Angular-S (deg), ``object_id (N,)``, ``traj_seed (N,)``."""
 
@@ -54,14 +54,6 @@ class RefinerInputs:
     angle: np.ndarray
     object_id: np.ndarray
     traj_seed: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.points.shape[0])
-
-    @staticmethod
-    def concat(parts: "Sequence[RefinerInputs]") -> "RefinerInputs":
-        """The rows of several, in order."""
-        return concat_rows(RefinerInputs, parts)
 
 
 def residual_targets(q_est: np.ndarray, t_est: np.ndarray, pose_true: np.ndarray, object_id: np.ndarray,
