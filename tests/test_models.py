@@ -9,6 +9,7 @@ from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
 from vihope.models.image_encoder import SeededDropout, build_image_encoder
 from vihope.models.point_fusion import even_point_subset, project_to_crop
 from vihope.train.augment import augment_images
+from vihope.voxels import VoxelConfig
 
 B = 3
 
@@ -40,6 +41,26 @@ def test_forward_shapes_and_gradients(kind):
     skip = ("discriminator",)  # not part of forward(); trained on its own loss
     missing = [n for n, p in model.named_parameters() if p.grad is None and not n.startswith(skip)]
     assert not missing, missing
+
+
+def _with_background(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``batch`` with four depth points 0.4 m behind each object appended (a mask bled onto the background)."""
+    depth = torch.cat([batch["depth_points"], torch.zeros(B, 4, 3)], dim=1)
+    count = batch["depth_count"].clone()
+    for i in range(B):
+        n = int(count[i])
+        depth[i, n + 4:] = depth[i, n:-4].clone()
+        depth[i, n:n + 4] = torch.tensor([0.0, 0.0, 0.85]) + 0.01 * torch.arange(4.0)[:, None]
+    return {**batch, "depth_points": depth, "depth_count": count + 4}
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_models_leave_out_depth_points_far_behind_the_object(kind):
+    clean, bled = _batch(), _with_background(_batch())
+    gated = _out(ModelConfig(kind=kind), bled)
+    torch.testing.assert_close(gated["mu"], _out(ModelConfig(kind=kind), clean)["mu"])
+    kept = _out(ModelConfig(kind=kind, voxel=VoxelConfig(outlier_radius=0.0)), bled)
+    assert (kept["sigma"] > 2 * gated["sigma"]).all()
 
 
 def test_vihope_latent_and_voxel_sizes():

@@ -4,8 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from vihope.voxels import (DEFAULT_EXTENT, VoxelConfig, fraction_outside, masked_cloud_stats, normalize_cloud,
-                           voxel_centers, voxelize, voxelize_torch, voxels_to_points)
+from vihope.models import ModelConfig
+from vihope.models.inputs import partial_cloud
+from vihope.voxels import (DEFAULT_EXTENT, DEFAULT_OUTLIER_RADIUS, VoxelConfig, fraction_outside, gate_outliers,
+                           masked_cloud_stats, normalize_cloud, voxel_centers, voxelize, voxelize_torch,
+                           voxels_to_points)
 
 
 def test_normalize_cloud_centres_and_scales():
@@ -68,7 +71,56 @@ def test_fraction_outside():
 
 
 @pytest.mark.parametrize("kwargs, match", [({"resolution": 4}, "resolution"), ({"extent": 0.0}, "extent"),
-                                           ({"resolution": 32.0}, "resolution")])
+                                           ({"resolution": 32.0}, "resolution"),
+                                           ({"outlier_radius": -0.1}, "outlier_radius"),
+                                           ({"outlier_radius": True}, "outlier_radius"),
+                                           ({"outlier_radius": "0.25"}, "outlier_radius")])
 def test_voxel_config_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
         VoxelConfig(**kwargs)
+
+
+def _object_and_background(rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(points (2, 40, 3), valid (2, 40))``: 30 points on a 10 cm patch 0.4 m away, then (cloud 0)
+    five background points 0.45 m behind it and five padding rows; cloud 1 has only the padding."""
+    obj = rng.uniform(-0.05, 0.05, size=(30, 3)) + [0.0, 0.0, 0.4]
+    background = rng.uniform(-0.05, 0.05, size=(5, 3)) + [0.0, 0.0, 0.85]
+    points = np.zeros((2, 40, 3))
+    points[0, :35] = np.concatenate([obj, background])
+    points[1, :30] = obj
+    valid = torch.zeros(2, 40, dtype=torch.bool)
+    valid[0, :35] = True
+    valid[1, :30] = True
+    return torch.tensor(points, dtype=torch.float32), valid
+
+
+def test_gate_outliers_drops_only_the_far_points():
+    points, valid = _object_and_background(np.random.default_rng(0))
+    kept = gate_outliers(points, valid, 0.25)
+    assert kept[0, :30].all() and not kept[0, 30:].any()          # the background points go, nothing else
+    assert torch.equal(kept[1], valid[1])                          # a clean cloud is untouched
+    assert torch.equal(gate_outliers(points, valid, 0.0), valid)   # 0 keeps every point
+    empty = torch.zeros_like(valid)
+    assert not gate_outliers(points, empty, 0.25).any()            # no valid point: none kept, no NaN trouble
+    with pytest.raises(ValueError, match="valid"):
+        gate_outliers(points, valid[:, :5], 0.25)
+
+
+def test_partial_cloud_normalises_without_the_background_but_keeps_tactile():
+    points, valid = _object_and_background(np.random.default_rng(1))
+    tactile = torch.tensor([[[0.0, 0.0, 0.45]], [[0.0, 0.0, 0.45]]])    # a contact on the patch's far side
+    batch = {"depth_points": points, "depth_count": valid.sum(1), "tactile_points": tactile,
+             "tactile_count": torch.tensor([1, 1])}
+    gated, plain = partial_cloud(batch), partial_cloud(batch, outlier_radius=0.0)
+    assert DEFAULT_OUTLIER_RADIUS == VoxelConfig().outlier_radius
+    assert int(gated.count[0]) == 31 and int(plain.count[0]) == 36
+    assert torch.allclose(gated.mu[0], gated.mu[1]) and torch.allclose(gated.sigma[0], gated.sigma[1])
+    assert float(plain.sigma[0]) > 2 * float(gated.sigma[0])       # the background had set sigma^p
+    far_contact = partial_cloud({**batch, "tactile_points": tactile + torch.tensor([0.0, 0.0, 0.5])})
+    assert bool(far_contact.valid[0, -1]) and bool(far_contact.is_tactile[0, -1])   # contacts are never gated
+
+
+def test_configs_written_before_the_gate_load_with_it():
+    old = ModelConfig().to_dict()
+    del old["voxel"]["outlier_radius"]
+    assert ModelConfig.from_dict(old).voxel.outlier_radius == DEFAULT_OUTLIER_RADIUS

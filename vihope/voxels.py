@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["VoxelConfig", "DEFAULT_EXTENT", "MIN_SIGMA", "normalize_cloud", "voxelize", "voxel_centers",
+__all__ = ["VoxelConfig", "DEFAULT_EXTENT", "DEFAULT_OUTLIER_RADIUS", "MIN_SIGMA", "gate_outliers", "normalize_cloud", "voxelize", "voxel_centers",
            "voxels_to_points", "fraction_outside", "masked_cloud_stats", "voxelize_torch", "bin_grid_coordinates"]
 
 #: Grid half-width in normalised units. The complete shape is normalised by the PARTIAL cloud's
@@ -30,6 +30,18 @@ __all__ = ["VoxelConfig", "DEFAULT_EXTENT", "MIN_SIGMA", "normalize_cloud", "vox
 #: clipping while keeping ~21 cells across a unit-radius shape (2.0 would leave 16); the rest is
 #: a tail of frames whose partial cloud is a small patch (sigma^p << object size).
 DEFAULT_EXTENT = 1.5
+
+#: Depth points farther than this (m) from the depth cloud's coordinate-wise median are not part of
+#: the partial cloud (:attr:`VoxelConfig.outlier_radius`). A segmentation mask that bleeds by a pixel
+#: onto the background behind the object puts a few points 0.3-0.6 m behind it, and the
+#: farthest-point ``sigma^p`` follows them: on the sensor-noise data (``vihope-data generate
+#: --mask-noise 0.3``, validation split) sigma^p's 90th percentile is 0.457 m against 0.132 m on
+#: exact masks. No point of an exact mask is that far: the largest distance from the median on
+#: 78,470 frames of the default objects (validation, test, three train batches) is 0.200 m, so 0.25
+#: changes no frame of exact data, and on the noisy validation split it brings sigma^p's 90th
+#: percentile back to 0.129 m (``python scripts/depth_outliers.py``). Objects longer than about
+#: 0.25 m need a larger radius (or 0, which keeps every point).
+DEFAULT_OUTLIER_RADIUS = 0.25
 
 #: Smallest ``sigma`` (m) used for normalisation, so that a one-point cloud does not divide by 0.
 MIN_SIGMA = 1e-4
@@ -42,10 +54,14 @@ class VoxelConfig:
     Attributes:
         resolution: cells per axis ``R``, in [8, 128].
         extent: the grid spans ``[-extent, extent]^3`` normalised units, in (0, 4].
+        outlier_radius: depth points farther than this (m) from the depth cloud's coordinate-wise
+            median are dropped before the normalisation (:data:`DEFAULT_OUTLIER_RADIUS`); 0 keeps
+            every point. In [0, 10].
     """
 
     resolution: int = 32
     extent: float = DEFAULT_EXTENT
+    outlier_radius: float = DEFAULT_OUTLIER_RADIUS
 
     def __post_init__(self) -> None:
         if isinstance(self.resolution, bool) or not isinstance(self.resolution, (int, np.integer)) \
@@ -53,6 +69,10 @@ class VoxelConfig:
             raise ValueError(f"VoxelConfig.resolution must be an integer in [8, 128], got {self.resolution!r}")
         if not isinstance(self.extent, (int, float)) or not 0.0 < float(self.extent) <= 4.0:
             raise ValueError(f"VoxelConfig.extent must be a number in (0, 4], got {self.extent!r}")
+        if isinstance(self.outlier_radius, bool) or not isinstance(self.outlier_radius, (int, float)) \
+                or not 0.0 <= float(self.outlier_radius) <= 10.0:
+            raise ValueError(f"VoxelConfig.outlier_radius must be a number of metres in [0, 10] (0 keeps every "
+                             f"point), got {self.outlier_radius!r}")
 
     def to_dict(self) -> dict:
         """JSON-friendly form."""
@@ -132,6 +152,20 @@ def masked_cloud_stats(points: torch.Tensor, valid: torch.Tensor) -> tuple[torch
     d = torch.linalg.vector_norm(points - mu[:, None, :], dim=-1) * w
     sigma = d.amax(dim=1).clamp_min(MIN_SIGMA)
     return mu, sigma
+
+
+def gate_outliers(points: torch.Tensor, valid: torch.Tensor, radius: float) -> torch.Tensor:
+    """``valid (B, N)`` less the points farther than ``radius`` (m) from the coordinate-wise median
+    of each cloud's valid points (``points (B, N, 3)``, m); ``radius <= 0`` returns ``valid``.
+
+    A cloud with no valid point keeps none. See :data:`DEFAULT_OUTLIER_RADIUS` for why."""
+    if points.ndim != 3 or points.shape[-1] != 3 or valid.shape != points.shape[:2]:
+        raise ValueError(f"points must be (B, N, 3) and valid (B, N); got {tuple(points.shape)} and {tuple(valid.shape)}")
+    if radius <= 0 or points.shape[1] == 0:
+        return valid
+    median = torch.where(valid[..., None], points, torch.nan).nanmedian(dim=1).values
+    far = torch.linalg.vector_norm(points - median[:, None, :], dim=-1) > radius
+    return valid & ~far
 
 
 def bin_grid_coordinates(coords: torch.Tensor, resolution: int, valid: torch.Tensor | None = None) -> torch.Tensor:

@@ -140,7 +140,8 @@ class VisuoTactileDataset(Dataset):
     def _usable_rows(self, rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """``rows`` with ``mu``/``sigma`` added, less the samples with too few partial-cloud points."""
         cloud = partial_cloud({k: torch.from_numpy(rows[k]) for k in ("depth_points", "depth_count", "tactile_points",
-                                                                        "tactile_count")}, self.use_depth, self.use_tactile)
+                                                                        "tactile_count")}, self.use_depth, self.use_tactile,
+                              self.voxel.outlier_radius)
         usable = cloud.usable.numpy()
         rows = {**rows, "mu": cloud.mu.numpy(), "sigma": cloud.sigma.numpy()}
         return rows if usable.all() else {k: v[usable] for k, v in rows.items()}

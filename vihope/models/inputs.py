@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from vihope.voxels import masked_cloud_stats, voxelize_torch
+from vihope.voxels import DEFAULT_OUTLIER_RADIUS, gate_outliers, masked_cloud_stats, voxelize_torch
 
 __all__ = ["PartialCloud", "partial_cloud", "image_tensor", "MIN_POINTS", "IMAGE_MEAN", "IMAGE_STD"]
 
@@ -71,10 +71,15 @@ def _rows_valid(count: torch.Tensor, n: int) -> torch.Tensor:
     return torch.arange(n, device=count.device)[None, :] < count.reshape(-1, 1)
 
 
-def partial_cloud(batch: dict[str, torch.Tensor], use_depth: bool = True, use_tactile: bool = True) -> PartialCloud:
-    """Assemble ``P^p`` from a batch, keeping only the enabled modalities (ablations drop one)."""
+def partial_cloud(batch: dict[str, torch.Tensor], use_depth: bool = True, use_tactile: bool = True,
+                  outlier_radius: float = DEFAULT_OUTLIER_RADIUS) -> PartialCloud:
+    """Assemble ``P^p`` from a batch, keeping only the enabled modalities (ablations drop one).
+
+    Depth points farther than ``outlier_radius`` (m; ``VoxelConfig.outlier_radius``) from the depth
+    points' median are left out (:func:`vihope.voxels.gate_outliers`: a mask bleeding onto the
+    background); tactile points are contacts and are all kept."""
     d, t = batch["depth_points"].float(), batch["tactile_points"].float()
-    dv = _rows_valid(batch["depth_count"], d.shape[1]) & use_depth
+    dv = gate_outliers(d, _rows_valid(batch["depth_count"], d.shape[1]) & use_depth, outlier_radius)
     tv = _rows_valid(batch["tactile_count"], t.shape[1]) & use_tactile
     points = torch.cat([d, t], dim=1)
     valid = torch.cat([dv, tv], dim=1)

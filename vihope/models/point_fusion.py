@@ -92,7 +92,7 @@ class PointFusionNet(nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = False) -> dict[str, torch.Tensor]:
         cfg = self.config
-        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
+        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
         idx, valid = even_point_subset(cloud.valid, cfg.point_samples)
         pts = cloud.points.gather(1, idx[..., None].expand(-1, -1, 3))
         flag = cloud.is_tactile.gather(1, idx)

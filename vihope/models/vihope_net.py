@@ -89,7 +89,7 @@ class ViHOPENet(nn.Module):
         """Partial latent, image feature and normalisation of a batch (E_AE on ``executor``'s thread
         while the rest runs, when one is given: :mod:`vihope.models.concurrency`)."""
         cfg = self.config
-        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
+        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
         vp = cloud.voxels(cfg.voxel.resolution, cfg.voxel.extent)
         image = image_tensor(batch["rgb_crop"])
         latent_partial = run_on(executor, self.encoder, vp)

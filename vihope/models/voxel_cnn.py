@@ -34,7 +34,7 @@ class VoxelCompletionCNN(nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = True) -> dict[str, torch.Tensor]:
         cfg = self.config
-        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
+        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
         pts = cloud.normalized()
         r, e = cfg.voxel.resolution, cfg.voxel.extent
         vd = voxelize_torch(pts, cloud.valid & ~cloud.is_tactile, r, e)

@@ -87,7 +87,7 @@ def refiner_inputs(model: nn.Module, dataset: VisuoTactileDataset, stored: int =
             batch = dataset.batch(np.arange(s, min(s + batch_size, len(dataset))))
             out = model(batch, decode=False)
             q, t = out.get("unrefined_quaternion", out["quaternion"]), out.get("unrefined_position", out["position"])
-            cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile)
+            cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
             cols["points"].append(refiner_points(cloud.points, cloud.valid, cloud.is_tactile,
                                                  cloud_colors(batch, cloud), q, t, stored).half())
             cols["q"].append(q.double())
