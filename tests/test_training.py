@@ -15,6 +15,7 @@ from vihope.models.pose_heads import MIN_FEATURE_STD
 from vihope.train import TrainConfig, Trainer, plan_stages, preset
 from vihope.train.stages import Stage, configure_stage, set_stage_lr, train_step
 from vihope.train.feature_cache import head_feature_cache
+from vihope.voxels import VoxelConfig
 
 TINY = TrainConfig(ae_epochs=4, gan_epochs=1, pose_epochs=4, e2e_epochs=1, batch_size=16, samples_per_epoch=96,
                    val_samples=16)
@@ -220,6 +221,19 @@ def test_cli(synthetic_root, tmp_path, capsys):
     assert "no dataset manifest" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         train_main(["--data", str(synthetic_root), "--out", str(tmp_path / "y"), "--ablation", "no_hands"])
+
+
+def test_training_refuses_objects_longer_than_the_outlier_radius(synthetic_root, tmp_path, capsys):
+    size = float(VisuoTactileDataset(synthetic_root, "val", compute_targets=False).library.diameters().max())
+    small = ModelConfig(voxel=VoxelConfig(outlier_radius=size / 2))
+    with pytest.raises(ValueError, match="m across, more than the partial cloud's outlier radius"):
+        Trainer(small, TINY, synthetic_root, tmp_path / "small", progress=False)
+    Trainer(ModelConfig(voxel=VoxelConfig(outlier_radius=0.0)), TINY, synthetic_root, tmp_path / "off", progress=False)
+    args = ["--data", str(synthetic_root), "--preset", "tiny", "--no-progress"]
+    assert train_main(args + ["--out", str(tmp_path / "c1"), "--outlier-radius", f"{size / 2}"]) == 2
+    assert "--outlier-radius" in capsys.readouterr().err               # the message names the flag that fixes it
+    assert train_main(args + ["--out", str(tmp_path / "c2"), "--outlier-radius", "-1"]) == 2
+    assert "VoxelConfig.outlier_radius must be" in capsys.readouterr().err
 
 
 def test_pose_heads_standardise_the_metric_inputs(trained, synthetic_root):

@@ -124,3 +124,15 @@ def test_configs_written_before_the_gate_load_with_it():
     old = ModelConfig().to_dict()
     del old["voxel"]["outlier_radius"]
     assert ModelConfig.from_dict(old).voxel.outlier_radius == DEFAULT_OUTLIER_RADIUS
+
+
+def test_object_diameters_of_a_box_and_a_flat_square():
+    from vihope.data.library import ObjectLibrary
+    from vihope.symmetry import Symmetry
+    corners = np.array([[x, y, z] for x in (0.0, 0.1) for y in (0.0, 0.2) for z in (0.0, 0.05)])
+    inner = np.random.default_rng(0).uniform([0, 0, 0], [0.1, 0.2, 0.05], size=(50, 3))
+    square = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.1, 0.1, 0.0]])
+    objs = [{"surface_points": corners, "interior_points": inner, "model_points": corners},
+            {"surface_points": square, "interior_points": square, "model_points": square}]
+    lib = ObjectLibrary.from_arrays(["box", "square"], (Symmetry(), Symmetry()), objs)
+    np.testing.assert_allclose(lib.diameters(), [np.sqrt(0.1**2 + 0.2**2 + 0.05**2), np.sqrt(0.02)], rtol=1e-6)

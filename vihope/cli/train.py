@@ -22,6 +22,7 @@ from pathlib import Path
 from vihope.models import ABLATIONS, MODEL_KINDS, ModelConfig
 from vihope.train.config import LR_SCHEDULES, PRESETS, preset
 from vihope.train.trainer import Trainer
+from vihope.voxels import DEFAULT_OUTLIER_RADIUS, VoxelConfig
 
 __all__ = ["main", "build_parser"]
 
@@ -96,6 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"samples drawn per epoch (default: the preset's: {_preset_values('samples_per_epoch')}). With "
                         "a fixed count an epoch is that many samples whatever the split's size, so the same epochs "
                         "on a larger dataset are the same number of steps")
+    p.add_argument("--outlier-radius", type=float, default=DEFAULT_OUTLIER_RADIUS,
+                   help="depth points farther than this (m) from the depth cloud's median are left out of the partial "
+                        "cloud (a mask bleeding onto the background); must exceed the largest object; 0 keeps every "
+                        f"point (default {DEFAULT_OUTLIER_RADIUS})")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest on a shared 2-core CPU)")
     p.add_argument("--resnet34-weights", default=None, help="local torchvision ResNet-34 state dict (needs torchvision)")
     p.add_argument("--init-from", default=None,
@@ -144,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         model_config = ModelConfig(kind=args.model, resnet34_weights=args.resnet34_weights,
                                    image_pose_head=args.image_pose_head, rotation_hypotheses=args.rotation_hypotheses,
                                    color_grid=args.color_grid, surface_grid=args.surface_grid,
+                                   voxel=VoxelConfig(outlier_radius=args.outlier_radius),
                                    **({} if args.head_hidden is None else {"head_hidden": _widths(args.head_hidden)}),
                                    **({"rotation_representation": "bins", "rotation_bins": args.rotation_bins}
                                       if args.rotation_bins else {}),

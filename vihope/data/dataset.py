@@ -28,7 +28,7 @@ from vihope.models.inputs import partial_cloud
 from vihope.preprocess import PreprocessConfig
 from vihope.voxels import VoxelConfig
 
-__all__ = ["VisuoTactileDataset", "TENSOR_KEYS"]
+__all__ = ["VisuoTactileDataset", "TENSOR_KEYS", "check_outlier_radius"]
 
 #: Per-sample keys returned by :meth:`VisuoTactileDataset.batch` (plus ``complete_voxels`` with targets).
 TENSOR_KEYS = ("rgb_crop", "depth_points", "depth_count", "tactile_points", "tactile_count", "crop_box", "K",
@@ -195,6 +195,22 @@ class VisuoTactileDataset(Dataset):
     def has_targets(self) -> bool:
         """Whether ``complete_voxels`` are cached."""
         return self._packed is not None
+
+
+def check_outlier_radius(dataset: VisuoTactileDataset, radius: float) -> None:
+    """Raise ``ValueError`` when one of ``dataset``'s objects is longer than ``radius`` (m), the
+    partial cloud's outlier gate (``VoxelConfig.outlier_radius``): its own depth points could then lie
+    farther than that from their median and be left out. ``radius <= 0`` (no gate) passes."""
+    if radius <= 0:
+        return
+    ids = np.asarray(dataset.object_ids, dtype=np.int64)
+    diameters = dataset.library.diameters()[ids]
+    worst = int(np.argmax(diameters))
+    if diameters[worst] > radius:
+        name, size = dataset.object_names[ids[worst]], float(diameters[worst])
+        raise ValueError(f"object {name!r} of {dataset.root} is {size:.3f} m across, more than the partial cloud's outlier "
+                         f"radius {radius} m (VoxelConfig.outlier_radius): depth points of the object itself would be "
+                         f"left out. Train with --outlier-radius {np.ceil(size * 120) / 100:.2f} (or 0 to keep every point)")
 
 
 def _limit_tactile(arrays: dict[str, np.ndarray], limit: int, rng: np.random.Generator) -> None:

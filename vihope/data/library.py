@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 import torch
 
 from vihope.data.manifest import OBJECTS_NAME, read_manifest, read_objects
@@ -97,6 +98,19 @@ class ObjectLibrary:
 
     def __len__(self) -> int:
         return len(self.names)
+
+    def diameters(self) -> np.ndarray:
+        """``(O,)`` float64: each object's largest distance between two of its samples (m), over the
+        convex hull of :attr:`target_points` (the bounding-box diagonal where the hull is flat)."""
+        out = np.zeros(len(self.names))
+        for i, points in enumerate(self.target_points.numpy().astype(np.float64)):
+            try:
+                points = points[ConvexHull(points).vertices]
+            except QhullError:                       # coplanar or too few points
+                out[i] = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+                continue
+            out[i] = max(float(np.linalg.norm(points - p, axis=1).max()) for p in points)
+        return out
 
 
 def _symmetry_tables(symmetries: tuple[Symmetry, ...]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -28,7 +28,7 @@ import torch
 from tqdm.auto import tqdm
 
 from vihope.checkpoint import load_checkpoint, model_payload, save_checkpoint
-from vihope.data.dataset import VisuoTactileDataset
+from vihope.data.dataset import VisuoTactileDataset, check_outlier_radius
 from vihope.data.merge import data_seed
 from vihope.data.targets import complete_voxels
 from vihope.data.shards import write_atomic
@@ -104,6 +104,7 @@ class Trainer:
             self.val_set = None
         if len(self.train_set) < 2:
             raise ValueError(f"the train split of {self.data_root} has {len(self.train_set)} usable samples; need >= 2")
+        check_outlier_radius(self.train_set, mc.voxel.outlier_radius)
         self.generator = torch.Generator().manual_seed(tc.seed)
         self.model = build_model(mc, seed=tc.seed)
         self.init_from = None if init_from is None else str(Path(init_from).resolve())
