@@ -156,6 +156,8 @@ vihope-refiner fit --checkpoint $R/vihope_r24.pt --out assets/checkpoints/vihope
              --data $extras,data/vihope_extra2040,data/vihope_extra2160,data/vihope_extra2280,data/vihope_extra2400,data/vihope_extra2520,data/vihope_extra2640,data/vihope_extra2760,data/vihope_extra2880
 # release 26 (session 38): release 25 with its pose refiner refitted on the same sixteen clean batches plus four
 # train-only batches through the sensor-noise suite's sensor (seeds 3120-3359, 3600-3839); everything else unchanged
+# (fitted before session 39's depth outlier gate; run now, the noisy batches' clouds are gated, so the refiner
+# written differs from the shipped one on those frames)
 noisy=""
 for extra in 3120 3240 3600 3720; do
   vihope-data generate --out data/vihope_noise$extra --workers 2 --seed $extra --splits train \
