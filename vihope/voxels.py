@@ -19,8 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["VoxelConfig", "DEFAULT_EXTENT", "DEFAULT_OUTLIER_RADIUS", "MIN_SIGMA", "gate_outliers", "normalize_cloud", "voxelize", "voxel_centers",
-           "voxels_to_points", "fraction_outside", "masked_cloud_stats", "voxelize_torch", "bin_grid_coordinates"]
+__all__ = ["VoxelConfig", "DEFAULT_EXTENT", "DEFAULT_OUTLIER_RADIUS", "MIN_SIGMA", "gate_outliers", "normalize_cloud",
+           "voxelize", "voxel_centers", "voxels_to_points", "fraction_outside", "masked_cloud_stats", "voxelize_torch",
+           "bin_grid_coordinates"]
 
 #: Grid half-width in normalised units. The complete shape is normalised by the PARTIAL cloud's
 #: sigma^p, so it can exceed [-1, 1]^3. Measured share of complete-shape samples outside the grid

@@ -139,9 +139,8 @@ class VisuoTactileDataset(Dataset):
 
     def _usable_rows(self, rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """``rows`` with ``mu``/``sigma`` added, less the samples with too few partial-cloud points."""
-        cloud = partial_cloud({k: torch.from_numpy(rows[k]) for k in ("depth_points", "depth_count", "tactile_points",
-                                                                        "tactile_count")}, self.use_depth, self.use_tactile,
-                              self.voxel.outlier_radius)
+        arrays = {k: torch.from_numpy(rows[k]) for k in ("depth_points", "depth_count", "tactile_points", "tactile_count")}
+        cloud = partial_cloud(arrays, self.use_depth, self.use_tactile, self.voxel.outlier_radius)
         usable = cloud.usable.numpy()
         rows = {**rows, "mu": cloud.mu.numpy(), "sigma": cloud.sigma.numpy()}
         return rows if usable.all() else {k: v[usable] for k, v in rows.items()}
@@ -208,9 +207,10 @@ def check_outlier_radius(dataset: VisuoTactileDataset, radius: float) -> None:
     worst = int(np.argmax(diameters))
     if diameters[worst] > radius:
         name, size = dataset.object_names[ids[worst]], float(diameters[worst])
-        raise ValueError(f"object {name!r} of {dataset.root} is {size:.3f} m across, more than the partial cloud's outlier "
-                         f"radius {radius} m (VoxelConfig.outlier_radius): depth points of the object itself would be "
-                         f"left out. Train with --outlier-radius {np.ceil(size * 120) / 100:.2f} (or 0 to keep every point)")
+        raise ValueError(f"object {name!r} of {dataset.root} is {size:.3f} m across, more than the partial cloud's "
+                         f"outlier radius {radius} m (VoxelConfig.outlier_radius): depth points of the object itself "
+                         f"would be left out. Train with --outlier-radius {np.ceil(size * 120) / 100:.2f} (or 0 to keep "
+                         "every point)")
 
 
 def _limit_tactile(arrays: dict[str, np.ndarray], limit: int, rng: np.random.Generator) -> None:

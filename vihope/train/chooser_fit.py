@@ -78,7 +78,8 @@ def chooser_inputs(model: torch.nn.Module, dataset: VisuoTactileDataset, candida
             latent = model.complete(enc["latent_partial"], enc["image_feature"])
             position, probs = model.heads.rotation_probabilities(model.head_features(latent, enc), enc["mu"], enc["sigma"])
             modes, desc, valid = mode_candidates(probs, cfg.rotation_bins, candidates)
-            points, visible, _, colors = visible_colors(batch, partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius))
+            cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
+            points, visible, _, colors = visible_colors(batch, cloud)
             cols["features"].append(candidate_features(modes, desc, position, points, visible, colors, cells,
                                                        extent).to(feature_dtype))
             cols["modes"].append(modes)
