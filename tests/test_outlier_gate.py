@@ -62,3 +62,16 @@ def test_the_gate_keeps_the_estimate_of_a_bled_mask_near_the_exact_one(frames):
     # the bled mask also takes in finger pixels, which no gate removes: the rotation moves a little
     assert float(angular_error_deg(truth[None, 3:], with_gate.quaternion[None])[0]) < 15.0    # measured 5.9 deg
     np.testing.assert_array_equal(plain.estimate(exact).position, reference.position)   # exact masks: no change
+
+
+def test_evaluation_warns_when_the_checkpoints_radius_would_cut_the_objects(tiny_grid_checkpoint, synthetic_root,
+                                                                             tmp_path):
+    from vihope.checkpoint import save_checkpoint
+    from vihope.train.evaluation import evaluate_checkpoint
+
+    payload = load_model_payload(tiny_grid_checkpoint)
+    payload["model_config"]["voxel"]["outlier_radius"] = 0.01      # smaller than any synthetic object
+    save_checkpoint(tmp_path / "small.pt", payload)
+    with pytest.warns(UserWarning, match="outlier radius 0.01 m"):
+        result = evaluate_checkpoint(tmp_path / "small.pt", synthetic_root, "val", tactile_sweep=())
+    assert len(result["samples"]["object_id"]) > 0                # it still scores, and says so
