@@ -75,3 +75,19 @@ def test_evaluation_warns_when_the_checkpoints_radius_would_cut_the_objects(tiny
     with pytest.warns(UserWarning, match="outlier radius 0.01 m"):
         result = evaluate_checkpoint(tmp_path / "small.pt", synthetic_root, "val", tactile_sweep=())
     assert len(result["samples"]["object_id"]) > 0                # it still scores, and says so
+
+
+def test_depth_outliers_script_reports_no_gated_frame_on_exact_data(synthetic_root):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "depth_outliers.py"
+    run = subprocess.run([sys.executable, str(script), "--eval", f"{synthetic_root}:train,{synthetic_root}:val"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    lines = [line for line in run.stdout.splitlines() if "frames)" in line]
+    assert len(lines) == 2 and all("gated at 0.25 m: 0 frames" in line for line in lines)
+    tight = subprocess.run([sys.executable, str(script), "--eval", f"{synthetic_root}:val", "--radius", "0.001"],
+                           capture_output=True, text=True, timeout=300)
+    assert tight.returncode == 0 and "gated at 0.001 m: 0 frames" not in tight.stdout   # a radius inside the objects cuts
