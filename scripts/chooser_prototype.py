@@ -27,7 +27,7 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.geometry import quat_to_matrix
 from vihope.metrics import clustered_mean_ci95
 from vihope.models.color_grid import visible_colors
-from vihope.models.inputs import image_tensor, partial_cloud
+from vihope.models.inputs import image_tensor, model_cloud
 from vihope.models.mode_chooser import candidate_features
 from vihope.models.rotation_modes import top_modes
 from vihope.train.validate import angular_sym_errors, eval_mode
@@ -49,7 +49,7 @@ def extract(args: argparse.Namespace) -> None:
             position, probs = model.heads(feats, enc["mu"], enc["sigma"], probabilities=True)
             modes, per, valid = top_modes(probs.numpy(), mc.rotation_bins, args.candidates)
             image = image_tensor(batch["rgb_crop"])
-            pts, vis, _, rgb = visible_colors(batch, partial_cloud(batch, mc.use_depth, mc.use_tactile), image)
+            pts, vis, _, rgb = visible_colors(batch, model_cloud(batch, mc), image)
             sp, sc = np.zeros((len(pts), keep, 3), np.float32), np.zeros((len(pts), keep, 3), np.float32)
             count = np.zeros(len(pts), np.int32)
             for b in range(len(pts)):

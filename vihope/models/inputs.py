@@ -8,11 +8,16 @@ model projects points). The SAME functions serve training targets (the dataset) 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from vihope.voxels import DEFAULT_OUTLIER_RADIUS, gate_outliers, masked_cloud_stats, voxelize_torch
 
-__all__ = ["PartialCloud", "partial_cloud", "image_tensor", "MIN_POINTS", "IMAGE_MEAN", "IMAGE_STD"]
+if TYPE_CHECKING:
+    from vihope.models.config import ModelConfig
+
+__all__ = ["PartialCloud", "partial_cloud", "model_cloud", "image_tensor", "MIN_POINTS", "IMAGE_MEAN", "IMAGE_STD"]
 
 #: Fewest partial-cloud points for a usable frame (fewer -> PoseEstimate.invalid / dropped sample).
 MIN_POINTS = 5
@@ -85,6 +90,12 @@ def partial_cloud(batch: dict[str, torch.Tensor], use_depth: bool = True, use_ta
     valid = torch.cat([dv, tv], dim=1)
     is_tactile = torch.cat([torch.zeros_like(dv), torch.ones_like(tv)], dim=1)
     return PartialCloud(points, valid, is_tactile, depth_rows=d.shape[1])
+
+
+def model_cloud(batch: dict[str, torch.Tensor], config: "ModelConfig") -> PartialCloud:
+    """:func:`partial_cloud` with ``config``'s modalities and outlier radius: the cloud every model, and
+    every fit on a model's outputs, reads."""
+    return partial_cloud(batch, config.use_depth, config.use_tactile, config.voxel.outlier_radius)
 
 
 def image_tensor(rgb_crop: torch.Tensor) -> torch.Tensor:

@@ -20,7 +20,7 @@ from torch.nn import functional as F
 
 from vihope.models.config import ModelConfig
 from vihope.models.image_encoder import build_image_encoder
-from vihope.models.inputs import image_tensor, partial_cloud
+from vihope.models.inputs import image_tensor, model_cloud
 from vihope.models.head_ensemble import build_pose_heads
 from vihope.models.pose_heads import head_outputs
 
@@ -92,7 +92,7 @@ class PointFusionNet(nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = False) -> dict[str, torch.Tensor]:
         cfg = self.config
-        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
+        cloud = model_cloud(batch, cfg)
         idx, valid = even_point_subset(cloud.valid, cfg.point_samples)
         pts = cloud.points.gather(1, idx[..., None].expand(-1, -1, 3))
         flag = cloud.is_tactile.gather(1, idx)

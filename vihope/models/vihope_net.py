@@ -26,7 +26,7 @@ from vihope.models.concurrency import run_on
 from vihope.models.config import ModelConfig
 from vihope.models.gan import LatentDiscriminator, LatentGenerator
 from vihope.models.image_encoder import build_image_encoder
-from vihope.models.inputs import image_tensor, partial_cloud
+from vihope.models.inputs import image_tensor, model_cloud
 from vihope.models.rotation import rotation_6d_to_matrix
 from vihope.models.surface_features import surface_feature, surface_feature_dim
 from vihope.models.head_ensemble import build_pose_heads
@@ -89,7 +89,7 @@ class ViHOPENet(nn.Module):
         """Partial latent, image feature and normalisation of a batch (E_AE on ``executor``'s thread
         while the rest runs, when one is given: :mod:`vihope.models.concurrency`)."""
         cfg = self.config
-        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
+        cloud = model_cloud(batch, cfg)
         vp = cloud.voxels(cfg.voxel.resolution, cfg.voxel.extent)
         image = image_tensor(batch["rgb_crop"])
         latent_partial = run_on(executor, self.encoder, vp)

@@ -12,7 +12,7 @@ from torch import nn
 
 from vihope.models.autoencoder import VoxelDecoder, VoxelEncoder
 from vihope.models.config import ModelConfig
-from vihope.models.inputs import partial_cloud
+from vihope.models.inputs import model_cloud
 from vihope.voxels import voxelize_torch
 
 __all__ = ["VoxelCompletionCNN"]
@@ -34,7 +34,7 @@ class VoxelCompletionCNN(nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor], decode: bool = True) -> dict[str, torch.Tensor]:
         cfg = self.config
-        cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
+        cloud = model_cloud(batch, cfg)
         pts = cloud.normalized()
         r, e = cfg.voxel.resolution, cfg.voxel.extent
         vd = voxelize_torch(pts, cloud.valid & ~cloud.is_tactile, r, e)

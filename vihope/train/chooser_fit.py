@@ -29,7 +29,7 @@ from tqdm import tqdm
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.models import ModelConfig
 from vihope.models.color_grid import visible_colors
-from vihope.models.inputs import partial_cloud
+from vihope.models.inputs import model_cloud
 from vihope.models.label_side import LabelSideNet
 from vihope.models.mode_chooser import ModeChooser, candidate_features, mode_candidates
 from vihope.train.rows import RowTable
@@ -78,7 +78,7 @@ def chooser_inputs(model: torch.nn.Module, dataset: VisuoTactileDataset, candida
             latent = model.complete(enc["latent_partial"], enc["image_feature"])
             position, probs = model.heads.rotation_probabilities(model.head_features(latent, enc), enc["mu"], enc["sigma"])
             modes, desc, valid = mode_candidates(probs, cfg.rotation_bins, candidates)
-            cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
+            cloud = model_cloud(batch, cfg)
             points, visible, _, colors = visible_colors(batch, cloud)
             cols["features"].append(candidate_features(modes, desc, position, points, visible, colors, cells,
                                                        extent).to(feature_dtype))

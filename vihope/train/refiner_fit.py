@@ -32,7 +32,7 @@ from vihope.data.dataset import VisuoTactileDataset
 from vihope.geometry import quat_conjugate, quat_multiply, quat_to_matrix, quat_to_rotvec
 from vihope.models import ModelConfig
 from vihope.models.color_grid import cloud_colors
-from vihope.models.inputs import partial_cloud
+from vihope.models.inputs import model_cloud
 from vihope.models.pose_refiner import ROTATION_UNIT, TRANSLATION_UNIT, PoseRefiner, refiner_points
 from vihope.models.rotation import (quat_from_rotvec_torch, quat_multiply_torch, quat_to_matrix_torch,
                                     quat_to_rotvec_torch)
@@ -87,7 +87,7 @@ def refiner_inputs(model: nn.Module, dataset: VisuoTactileDataset, stored: int =
             batch = dataset.batch(np.arange(s, min(s + batch_size, len(dataset))))
             out = model(batch, decode=False)
             q, t = out.get("unrefined_quaternion", out["quaternion"]), out.get("unrefined_position", out["position"])
-            cloud = partial_cloud(batch, cfg.use_depth, cfg.use_tactile, cfg.voxel.outlier_radius)
+            cloud = model_cloud(batch, cfg)
             cols["points"].append(refiner_points(cloud.points, cloud.valid, cloud.is_tactile,
                                                  cloud_colors(batch, cloud), q, t, stored).half())
             cols["q"].append(q.double())
