@@ -18,11 +18,7 @@ import torch
 
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.models.inputs import partial_cloud
-from vihope.voxels import DEFAULT_OUTLIER_RADIUS, gate_outliers
-
-
-def _rows(batch: dict[str, torch.Tensor], n: int) -> torch.Tensor:
-    return torch.arange(n)[None, :] < batch["depth_count"].long()[:, None]
+from vihope.voxels import DEFAULT_OUTLIER_RADIUS, distances_from_median, gate_outliers
 
 
 def split_summary(ds: VisuoTactileDataset, radius: float, chunk: int = 4096) -> dict[str, np.ndarray | int]:
@@ -31,13 +27,11 @@ def split_summary(ds: VisuoTactileDataset, radius: float, chunk: int = 4096) -> 
     farthest, sigma_plain, sigma_gated, gated = [], [], [], 0
     for s in range(0, len(ds), chunk):
         batch = ds.batch(np.arange(s, min(s + chunk, len(ds))))
-        points = batch["depth_points"].double()
-        valid = _rows(batch, points.shape[1])
-        median = torch.where(valid[..., None], points, torch.nan).nanmedian(dim=1).values
-        dist = torch.linalg.vector_norm(points - median[:, None], dim=-1).masked_fill(~valid, 0.0)
-        farthest.append(dist.amax(dim=1).numpy())
+        plain = partial_cloud(batch, outlier_radius=0.0)
+        points, valid, _ = plain.visible_depth()
+        farthest.append(distances_from_median(points, valid).masked_fill(~valid, 0.0).amax(dim=1).numpy())
         gated += int((gate_outliers(points, valid, radius) != valid).any(dim=1).sum())
-        sigma_plain.append(partial_cloud(batch, outlier_radius=0.0).sigma.numpy())
+        sigma_plain.append(plain.sigma.numpy())
         sigma_gated.append(partial_cloud(batch, outlier_radius=radius).sigma.numpy())
     return {"farthest": np.concatenate(farthest), "gated": gated, "sigma_plain": np.concatenate(sigma_plain),
             "sigma_gated": np.concatenate(sigma_gated)}

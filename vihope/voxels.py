@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["VoxelConfig", "DEFAULT_EXTENT", "DEFAULT_OUTLIER_RADIUS", "MIN_SIGMA", "gate_outliers", "normalize_cloud",
-           "voxelize", "voxel_centers", "voxels_to_points", "fraction_outside", "masked_cloud_stats", "voxelize_torch",
-           "bin_grid_coordinates"]
+__all__ = ["VoxelConfig", "DEFAULT_EXTENT", "DEFAULT_OUTLIER_RADIUS", "MIN_SIGMA", "distances_from_median",
+           "gate_outliers", "normalize_cloud", "voxelize", "voxel_centers", "voxels_to_points", "fraction_outside",
+           "masked_cloud_stats", "voxelize_torch", "bin_grid_coordinates"]
 
 #: Grid half-width in normalised units. The complete shape is normalised by the PARTIAL cloud's
 #: sigma^p, so it can exceed [-1, 1]^3. Measured share of complete-shape samples outside the grid
@@ -137,6 +137,11 @@ def fraction_outside(points_normalized: np.ndarray, extent: float = DEFAULT_EXTE
     return float(np.mean(np.any(np.abs(pts) >= extent, axis=1)))
 
 
+def _check_cloud(points: torch.Tensor, valid: torch.Tensor) -> None:
+    if points.ndim != 3 or points.shape[-1] != 3 or valid.shape != points.shape[:2]:
+        raise ValueError(f"points must be (B, N, 3) and valid (B, N); got {tuple(points.shape)} and {tuple(valid.shape)}")
+
+
 def masked_cloud_stats(points: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Centroid ``mu (B, 3)`` and farthest distance ``sigma (B,)`` of padded clouds.
 
@@ -145,8 +150,7 @@ def masked_cloud_stats(points: torch.Tensor, valid: torch.Tensor) -> tuple[torch
         valid: ``(B, N)`` bool, True on the real points. A cloud without valid points gets
             ``mu = 0`` and ``sigma = MIN_SIGMA`` (callers treat it as invalid).
     """
-    if points.ndim != 3 or points.shape[-1] != 3 or valid.shape != points.shape[:2]:
-        raise ValueError(f"points must be (B, N, 3) and valid (B, N); got {tuple(points.shape)} and {tuple(valid.shape)}")
+    _check_cloud(points, valid)
     w = valid.to(points.dtype)
     n = w.sum(dim=1).clamp_min(1.0)
     mu = (points * w[..., None]).sum(dim=1) / n[:, None]
@@ -155,18 +159,24 @@ def masked_cloud_stats(points: torch.Tensor, valid: torch.Tensor) -> tuple[torch
     return mu, sigma
 
 
+def distances_from_median(points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``(B, N)`` distance (m) of every point of ``points (B, N, 3)`` from the coordinate-wise median of
+    its cloud's valid points (``valid (B, N)``); NaN throughout a cloud with no valid point."""
+    _check_cloud(points, valid)
+    median = torch.where(valid[..., None], points, torch.nan).nanmedian(dim=1).values
+    return torch.linalg.vector_norm(points - median[:, None, :], dim=-1)
+
+
 def gate_outliers(points: torch.Tensor, valid: torch.Tensor, radius: float) -> torch.Tensor:
     """``valid (B, N)`` less the points farther than ``radius`` (m) from the coordinate-wise median
-    of each cloud's valid points (``points (B, N, 3)``, m); ``radius <= 0`` returns ``valid``.
+    of each cloud's valid points (``points (B, N, 3)``, m; :func:`distances_from_median`);
+    ``radius <= 0`` returns ``valid``.
 
     A cloud with no valid point keeps none. See :data:`DEFAULT_OUTLIER_RADIUS` for why."""
-    if points.ndim != 3 or points.shape[-1] != 3 or valid.shape != points.shape[:2]:
-        raise ValueError(f"points must be (B, N, 3) and valid (B, N); got {tuple(points.shape)} and {tuple(valid.shape)}")
+    _check_cloud(points, valid)
     if radius <= 0 or points.shape[1] == 0:
         return valid
-    median = torch.where(valid[..., None], points, torch.nan).nanmedian(dim=1).values
-    far = torch.linalg.vector_norm(points - median[:, None, :], dim=-1) > radius
-    return valid & ~far
+    return valid & ~(distances_from_median(points, valid) > radius)
 
 
 def bin_grid_coordinates(coords: torch.Tensor, resolution: int, valid: torch.Tensor | None = None) -> torch.Tensor:

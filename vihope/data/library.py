@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.distance import pdist
 import torch
 
 from vihope.data.manifest import OBJECTS_NAME, read_manifest, read_objects
@@ -105,11 +106,9 @@ class ObjectLibrary:
         out = np.zeros(len(self.names))
         for i, points in enumerate(self.target_points.numpy().astype(np.float64)):
             try:
-                points = points[ConvexHull(points).vertices]
+                out[i] = float(pdist(points[ConvexHull(points).vertices]).max())
             except QhullError:                       # coplanar or too few points
                 out[i] = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
-                continue
-            out[i] = max(float(np.linalg.norm(points - p, axis=1).max()) for p in points)
         return out
 
 
