@@ -4,6 +4,7 @@ import csv
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -234,6 +235,19 @@ def test_training_refuses_objects_longer_than_the_outlier_radius(synthetic_root,
     assert "--outlier-radius" in capsys.readouterr().err               # the message names the flag that fixes it
     assert train_main(args + ["--out", str(tmp_path / "c2"), "--outlier-radius", "-1"]) == 2
     assert "VoxelConfig.outlier_radius must be" in capsys.readouterr().err
+
+
+def test_outlier_radius_problem_names_the_longest_object_only_when_it_does_not_fit(synthetic_root):
+    from vihope.data.dataset import outlier_radius_problem
+
+    ds = VisuoTactileDataset(synthetic_root, "val", compute_targets=False)
+    diameters = ds.library.diameters()
+    longest = ds.object_names[int(np.argmax(diameters))]
+    size = float(diameters.max())
+    problem = outlier_radius_problem(ds, size / 2)
+    assert problem is not None and repr(longest) in problem and f"{size:.3f} m across" in problem
+    assert outlier_radius_problem(ds, size * 1.01) is None          # every object fits
+    assert outlier_radius_problem(ds, 0.0) is None                  # no gate
 
 
 def test_pose_heads_standardise_the_metric_inputs(trained, synthetic_root):

@@ -28,7 +28,7 @@ from vihope.models.inputs import partial_cloud
 from vihope.preprocess import PreprocessConfig
 from vihope.voxels import VoxelConfig
 
-__all__ = ["VisuoTactileDataset", "TENSOR_KEYS", "check_outlier_radius"]
+__all__ = ["VisuoTactileDataset", "TENSOR_KEYS", "check_outlier_radius", "outlier_radius_problem"]
 
 #: Per-sample keys returned by :meth:`VisuoTactileDataset.batch` (plus ``complete_voxels`` with targets).
 TENSOR_KEYS = ("rgb_crop", "depth_points", "depth_count", "tactile_points", "tactile_count", "crop_box", "K",
@@ -196,21 +196,36 @@ class VisuoTactileDataset(Dataset):
         return self._packed is not None
 
 
-def check_outlier_radius(dataset: VisuoTactileDataset, radius: float) -> None:
-    """Raise ``ValueError`` when one of ``dataset``'s objects is longer than ``radius`` (m), the
-    partial cloud's outlier gate (``VoxelConfig.outlier_radius``): its own depth points could then lie
-    farther than that from their median and be left out. ``radius <= 0`` (no gate) passes."""
-    if radius <= 0:
-        return
+def _longest_object(dataset: VisuoTactileDataset) -> tuple[str, float]:
+    """The name and diameter (m) of the longest object that ``dataset``'s samples show."""
     ids = np.asarray(dataset.object_ids, dtype=np.int64)
     diameters = dataset.library.diameters()[ids]
     worst = int(np.argmax(diameters))
-    if diameters[worst] > radius:
-        name, size = dataset.object_names[ids[worst]], float(diameters[worst])
-        raise ValueError(f"object {name!r} of {dataset.root} is {size:.3f} m across, more than the partial cloud's "
-                         f"outlier radius {radius} m (VoxelConfig.outlier_radius): depth points of the object itself "
-                         f"would be left out. Train with --outlier-radius {np.ceil(size * 120) / 100:.2f} (or 0 to keep "
-                         "every point)")
+    return dataset.object_names[ids[worst]], float(diameters[worst])
+
+
+def outlier_radius_problem(dataset: VisuoTactileDataset, radius: float) -> str | None:
+    """What is wrong with ``radius`` (m), the partial cloud's outlier gate (``VoxelConfig.outlier_radius``),
+    for ``dataset``: the text names its longest object when that is longer than the radius (its own depth
+    points could then lie farther than that from their median and be left out); ``None`` when every
+    object fits or ``radius <= 0`` (no gate)."""
+    if radius <= 0:
+        return None
+    name, size = _longest_object(dataset)
+    if size <= radius:
+        return None
+    return (f"object {name!r} of {dataset.root} is {size:.3f} m across, more than the partial cloud's outlier "
+            f"radius {radius} m (VoxelConfig.outlier_radius): depth points of the object itself would be left out")
+
+
+def check_outlier_radius(dataset: VisuoTactileDataset, radius: float) -> None:
+    """Raise ``ValueError`` when :func:`outlier_radius_problem` finds one, naming the training flag's value
+    that fixes it (1.2 times the longest object, rounded up to the centimetre)."""
+    problem = outlier_radius_problem(dataset, radius)
+    if problem is not None:
+        size = _longest_object(dataset)[1]
+        raise ValueError(f"{problem}. Train with --outlier-radius {np.ceil(size * 120) / 100:.2f} "
+                         "(or 0 to keep every point)")
 
 
 def _limit_tactile(arrays: dict[str, np.ndarray], limit: int, rng: np.random.Generator) -> None:

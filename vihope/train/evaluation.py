@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from vihope.checkpoint import load_model, resolve_checkpoint
-from vihope.data.dataset import VisuoTactileDataset, check_outlier_radius
+from vihope.data.dataset import VisuoTactileDataset, outlier_radius_problem
 from vihope.metrics import clustered_mean_ci95, paired_difference_ci95
 from vihope.models import ModelConfig
 from vihope.report import binned_stats, format_difference, format_mean_ci, markdown_table, plot_binned, write_json
@@ -64,10 +64,9 @@ def evaluate_checkpoint(path: str | os.PathLike, data_root: str | os.PathLike, s
     model, config, _, _ = load_model(path)
     kw = dict(objects=objects, use_depth=config.use_depth, use_tactile=config.use_tactile, voxel=config.voxel)
     ds = VisuoTactileDataset(data_root, split, compute_targets=config.predicts_shape, **kw)
-    try:                                   # the checkpoint's gate would cut these objects' own points
-        check_outlier_radius(ds, config.voxel.outlier_radius)
-    except ValueError as e:
-        warnings.warn(f"{path}: {e}; its scores on these objects are not what a suitable radius would give",
+    problem = outlier_radius_problem(ds, config.voxel.outlier_radius)
+    if problem is not None:                # the checkpoint's gate would cut these objects' own points
+        warnings.warn(f"{path}: {problem}; its scores on these objects are not what a suitable radius would give",
                       stacklevel=2)
     model_points = ds.library.model_points.numpy()
     pred = predict_dataset(model, ds, batch_size, max_samples)
