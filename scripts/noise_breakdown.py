@@ -1,0 +1,128 @@
+"""Which part of the sensor noise costs the estimator its rotation, frame by frame.
+
+Pairs each frame of a noisy dataset split with the same frame (trajectory seed, frame index, object) of an
+exact one, scores a checkpoint on both (Angular-S, :func:`vihope.train.evaluation.evaluate_checkpoint`),
+and puts each noisy frame in one group, by what its mask did:
+
+- **foreign points**: more than ``--foreign`` of the depth points the model sees (after the outlier gate)
+  lie farther than ``--threshold`` from the object's surface at its true pose: finger (or near
+  background) pixels that a dilated mask took in;
+- **lost points**: otherwise, fewer than ``--kept`` times the exact frame's depth points are left (an
+  eroded mask, or a dropped blob). Counts are capped at the dataset's ``max_depth_points``, so a loss
+  above the cap goes unseen;
+- **depth noise only**: the rest.
+
+Per group: frames, mean Angular-S on noisy and exact frames, and its share of the noisy excess
+``sum(noisy - exact)`` over all paired frames. Session 40:
+
+    python scripts/noise_breakdown.py --noisy data/vihope_noise --exact data/vihope_default --split val
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from vihope.data.dataset import VisuoTactileDataset
+from vihope.models.inputs import partial_cloud
+from vihope.checkpoint import resolve_checkpoint
+from vihope.train.evaluation import evaluate_checkpoint
+from vihope.voxels import DEFAULT_OUTLIER_RADIUS
+
+FrameKey = tuple[int, int, int]                   # (trajectory seed, frame index, object id)
+
+
+def _keys(batch: dict[str, torch.Tensor]) -> list[FrameKey]:
+    cols = [batch[k].numpy().astype(np.int64) for k in ("traj_seed", "frame_index", "object_id")]
+    return list(zip(*(c.tolist() for c in cols)))
+
+
+def depth_point_shares(root: str | os.PathLike, split: str, threshold: float, radius: float,
+                       chunk: int = 2048) -> dict[FrameKey, tuple[float, int]]:
+    """Per frame: the share of its gated depth points farther than ``threshold`` (m) from the object's
+    surface at the true pose, and how many gated depth points it has."""
+    ds = VisuoTactileDataset(root, split, compute_targets=False)
+    surfaces = [cKDTree(p) for p in ds.library.target_points.numpy()]   # surface + interior samples
+    out: dict[FrameKey, tuple[float, int]] = {}
+    for s in range(0, len(ds), chunk):
+        batch = ds.batch(np.arange(s, min(s + chunk, len(ds))))
+        points, visible, _ = partial_cloud(batch, outlier_radius=radius).visible_depth()
+        poses, objects = batch["pose"].numpy().astype(np.float64), batch["object_id"].numpy()
+        for i, key in enumerate(_keys(batch)):
+            p = points[i][visible[i]].numpy().astype(np.float64)
+            if len(p) == 0:
+                out[key] = (0.0, 0)
+                continue
+            rotation = Rotation.from_quat(poses[i, 3:], scalar_first=True).as_matrix()
+            distance, _ = surfaces[int(objects[i])].query((p - poses[i, :3]) @ rotation)   # object frame
+            out[key] = (float(np.mean(distance > threshold)), len(p))
+    return out
+
+
+def angular_errors(checkpoint: str, root: str | os.PathLike, split: str) -> dict[FrameKey, float]:
+    """Angular-S (deg) of ``checkpoint`` on every usable frame of the split."""
+    s = evaluate_checkpoint(checkpoint, root, split, tactile_sweep=())["samples"]
+    cols = [np.asarray(s[k]).astype(np.int64).tolist() for k in ("traj_seed", "frame_index", "object_id")]
+    return dict(zip(zip(*cols), np.asarray(s["angular_sym_deg"], dtype=np.float64).tolist()))
+
+
+def breakdown(noisy_err: dict[FrameKey, float], exact_err: dict[FrameKey, float],
+              noisy_pts: dict[FrameKey, tuple[float, int]], exact_pts: dict[FrameKey, tuple[float, int]],
+              foreign: float, kept: float) -> list[dict]:
+    """One row per group (see the module docstring): ``group, frames, noisy_deg, exact_deg, share``."""
+    keys = sorted(set(noisy_err) & set(exact_err) & set(noisy_pts) & set(exact_pts))
+    if not keys:
+        raise ValueError("no frame of the noisy split has a partner in the exact one: were both generated "
+                         "with the same --seed and splits?")
+    noisy = np.array([noisy_err[k] for k in keys])
+    exact = np.array([exact_err[k] for k in keys])
+    share = np.array([noisy_pts[k][0] for k in keys])
+    ratio = np.array([noisy_pts[k][1] / max(exact_pts[k][1], 1) for k in keys])
+    is_foreign = share > foreign
+    is_lost = ~is_foreign & (ratio < kept)
+    excess = float(np.sum(noisy - exact))
+    rows = []
+    for group, m in [("foreign points", is_foreign), ("lost points", is_lost),
+                     ("depth noise only", ~is_foreign & ~is_lost), ("all", np.ones(len(keys), bool))]:
+        rows.append({"group": group, "frames": int(m.sum()),
+                     "noisy_deg": float(noisy[m].mean()) if m.any() else float("nan"),
+                     "exact_deg": float(exact[m].mean()) if m.any() else float("nan"),
+                     "share": float(np.sum(noisy[m] - exact[m]) / excess) if excess != 0 else float("nan")})
+    return rows
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--noisy", required=True, help="dataset folder generated with sensor noise")
+    p.add_argument("--exact", required=True, help="the same seed and splits, generated with exact sensors")
+    p.add_argument("--split", default="val")
+    p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
+    p.add_argument("--threshold", type=float, default=0.008, help="distance from the surface (m) that makes a "
+                   "depth point foreign; keep it above ~3 times the depth noise")
+    p.add_argument("--foreign", type=float, default=0.05, help="share of foreign points that puts a frame in "
+                   "the 'foreign points' group")
+    p.add_argument("--kept", type=float, default=0.9, help="a frame keeping fewer than this times the exact "
+                   "frame's depth points is in 'lost points'")
+    p.add_argument("--radius", type=float, default=DEFAULT_OUTLIER_RADIUS, help="outlier gate radius (m)")
+    args = p.parse_args()
+    torch.set_num_threads(2)
+    checkpoint = str(resolve_checkpoint(args.checkpoint))
+    rows = breakdown(angular_errors(checkpoint, args.noisy, args.split),
+                     angular_errors(checkpoint, args.exact, args.split),
+                     depth_point_shares(args.noisy, args.split, args.threshold, args.radius),
+                     depth_point_shares(args.exact, args.split, args.threshold, args.radius),
+                     args.foreign, args.kept)
+    print(f"{checkpoint} on {args.noisy}:{args.split} against {args.exact}:{args.split}")
+    print("| group | frames | Angular-S noisy (deg) | exact (deg) | share of the noisy excess |")
+    print("| --- | --- | --- | --- | --- |")
+    for r in rows:
+        print(f"| {r['group']} | {r['frames']} | {r['noisy_deg']:.2f} | {r['exact_deg']:.2f} | {r['share']:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
