@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -37,18 +38,28 @@ from vihope.voxels import DEFAULT_OUTLIER_RADIUS
 FrameKey = tuple[int, int, int]                   # (trajectory seed, frame index, object id)
 
 
+class FramePoints(NamedTuple):
+    """A frame's gated depth points against the object's surface at its true pose."""
+
+    foreign: float              # share of them farther than the threshold from the surface
+    count: int                  # how many there are
+    in_front: float             # share of the foreign ones nearer the camera than their closest surface point
+    distance: float             # median distance (m) of the foreign ones from the surface; NaN if none
+
+
 def _keys(batch: dict[str, torch.Tensor]) -> list[FrameKey]:
     cols = [batch[k].numpy().astype(np.int64) for k in ("traj_seed", "frame_index", "object_id")]
     return list(zip(*(c.tolist() for c in cols)))
 
 
 def depth_point_shares(root: str | os.PathLike, split: str, threshold: float, radius: float,
-                       chunk: int = 2048) -> dict[FrameKey, tuple[float, int]]:
-    """Per frame: the share of its gated depth points farther than ``threshold`` (m) from the object's
-    surface at the true pose, and how many gated depth points it has."""
+                       chunk: int = 2048) -> dict[FrameKey, FramePoints]:
+    """Per frame: its gated depth points against the object's surface at the true pose, the points
+    farther than ``threshold`` (m) from it being foreign (:class:`FramePoints`)."""
     ds = VisuoTactileDataset(root, split, compute_targets=False)
-    surfaces = [cKDTree(p) for p in ds.library.target_points.numpy()]   # surface + interior samples
-    out: dict[FrameKey, tuple[float, int]] = {}
+    samples = ds.library.target_points.numpy().astype(np.float64)       # surface + interior samples
+    surfaces = [cKDTree(p) for p in samples]
+    out: dict[FrameKey, FramePoints] = {}
     for s in range(0, len(ds), chunk):
         batch = ds.batch(np.arange(s, min(s + chunk, len(ds))))
         points, visible, _ = partial_cloud(batch, outlier_radius=radius).visible_depth()
@@ -56,11 +67,15 @@ def depth_point_shares(root: str | os.PathLike, split: str, threshold: float, ra
         for i, key in enumerate(_keys(batch)):
             p = points[i][visible[i]].numpy().astype(np.float64)
             if len(p) == 0:
-                out[key] = (0.0, 0)
+                out[key] = FramePoints(0.0, 0, float("nan"), float("nan"))
                 continue
-            rotation = Rotation.from_quat(poses[i, 3:], scalar_first=True).as_matrix()
-            distance, _ = surfaces[int(objects[i])].query((p - poses[i, :3]) @ rotation)   # object frame
-            out[key] = (float(np.mean(distance > threshold)), len(p))
+            o, rotation = int(objects[i]), Rotation.from_quat(poses[i, 3:], scalar_first=True).as_matrix()
+            distance, nearest = surfaces[o].query((p - poses[i, :3]) @ rotation)   # in the object frame
+            far = distance > threshold
+            surface_z = (samples[o][nearest[far]] @ rotation.T + poses[i, :3])[:, 2]
+            out[key] = FramePoints(float(np.mean(far)), len(p),
+                                   float(np.mean(p[far, 2] < surface_z)) if far.any() else float("nan"),
+                                   float(np.median(distance[far])) if far.any() else float("nan"))
     return out
 
 
@@ -72,7 +87,7 @@ def angular_errors(checkpoint: str, root: str | os.PathLike, split: str) -> dict
 
 
 def breakdown(noisy_err: dict[FrameKey, float], exact_err: dict[FrameKey, float],
-              noisy_pts: dict[FrameKey, tuple[float, int]], exact_pts: dict[FrameKey, tuple[float, int]],
+              noisy_pts: dict[FrameKey, FramePoints], exact_pts: dict[FrameKey, FramePoints],
               foreign: float, kept: float) -> list[dict]:
     """One row per group (see the module docstring): ``group, frames, noisy_deg, exact_deg, share``."""
     keys = sorted(set(noisy_err) & set(exact_err) & set(noisy_pts) & set(exact_pts))
@@ -81,8 +96,8 @@ def breakdown(noisy_err: dict[FrameKey, float], exact_err: dict[FrameKey, float]
                          "with the same --seed and splits?")
     noisy = np.array([noisy_err[k] for k in keys])
     exact = np.array([exact_err[k] for k in keys])
-    share = np.array([noisy_pts[k][0] for k in keys])
-    ratio = np.array([noisy_pts[k][1] / max(exact_pts[k][1], 1) for k in keys])
+    share = np.array([noisy_pts[k].foreign for k in keys])
+    ratio = np.array([noisy_pts[k].count / max(exact_pts[k].count, 1) for k in keys])
     is_foreign = share > foreign
     is_lost = ~is_foreign & (ratio < kept)
     excess = float(np.sum(noisy - exact))
@@ -112,16 +127,20 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(2)
     checkpoint = str(resolve_checkpoint(args.checkpoint))
-    rows = breakdown(angular_errors(checkpoint, args.noisy, args.split),
-                     angular_errors(checkpoint, args.exact, args.split),
-                     depth_point_shares(args.noisy, args.split, args.threshold, args.radius),
-                     depth_point_shares(args.exact, args.split, args.threshold, args.radius),
-                     args.foreign, args.kept)
+    noisy_err, exact_err = (angular_errors(checkpoint, root, args.split) for root in (args.noisy, args.exact))
+    noisy_pts, exact_pts = (depth_point_shares(root, args.split, args.threshold, args.radius)
+                            for root in (args.noisy, args.exact))
+    rows = breakdown(noisy_err, exact_err, noisy_pts, exact_pts, args.foreign, args.kept)
     print(f"{checkpoint} on {args.noisy}:{args.split} against {args.exact}:{args.split}")
     print("| group | frames | Angular-S noisy (deg) | exact (deg) | share of the noisy excess |")
     print("| --- | --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['group']} | {r['frames']} | {r['noisy_deg']:.2f} | {r['exact_deg']:.2f} | {r['share']:.2f} |")
+    paired = set(noisy_err) & set(exact_err) & set(exact_pts)
+    heavy = [f for k, f in noisy_pts.items() if k in paired and f.foreign > args.foreign]   # that group's frames
+    if heavy:
+        print(f"foreign points of those {len(heavy)} frames: {np.mean([f.in_front for f in heavy]):.0%} in front of "
+              f"the surface (frames' mean), median distance from it {np.median([f.distance for f in heavy]) * 100:.2f} cm")
 
 
 if __name__ == "__main__":
