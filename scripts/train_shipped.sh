@@ -157,7 +157,8 @@ vihope-refiner fit --checkpoint $R/vihope_r24.pt --out assets/checkpoints/vihope
 # release 26 (session 38): release 25 with its pose refiner refitted on the same sixteen clean batches plus four
 # train-only batches through the sensor-noise suite's sensor (seeds 3120-3359, 3600-3839); everything else unchanged
 # (fitted before session 39's depth outlier gate; run now, the noisy batches' clouds are gated, so the refiner
-# written differs from the shipped one on those frames)
+# written differs from the shipped one on those frames: session 40's rerun read validation 3.18 deg / 0.186 cm,
+# the shipped 3.13 deg / 0.178 cm; assets/checkpoints/MODEL_CARD.md)
 noisy=""
 for extra in 3120 3240 3600 3720; do
   vihope-data generate --out data/vihope_noise$extra --workers 2 --seed $extra --splits train \
