@@ -29,9 +29,9 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from vihope.checkpoint import resolve_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.models.inputs import partial_cloud
-from vihope.checkpoint import resolve_checkpoint
 from vihope.train.evaluation import evaluate_checkpoint
 from vihope.voxels import DEFAULT_OUTLIER_RADIUS
 
@@ -125,6 +125,12 @@ def main() -> None:
                    "frame's depth points is in 'lost points'")
     p.add_argument("--radius", type=float, default=DEFAULT_OUTLIER_RADIUS, help="outlier gate radius (m)")
     args = p.parse_args()
+    if not args.threshold > 0:
+        p.error(f"--threshold must be a positive distance in metres, got {args.threshold}")
+    if not 0 <= args.foreign < 1:
+        p.error(f"--foreign must be a share in [0, 1), got {args.foreign}")
+    if not args.kept > 0:
+        p.error(f"--kept must be a positive ratio of point counts, got {args.kept}")
     torch.set_num_threads(2)
     checkpoint = str(resolve_checkpoint(args.checkpoint))
     noisy_err, exact_err = (angular_errors(checkpoint, root, args.split) for root in (args.noisy, args.exact))
@@ -139,8 +145,9 @@ def main() -> None:
     paired = set(noisy_err) & set(exact_err) & set(exact_pts)
     heavy = [f for k, f in noisy_pts.items() if k in paired and f.foreign > args.foreign]   # that group's frames
     if heavy:
-        print(f"foreign points of those {len(heavy)} frames: {np.mean([f.in_front for f in heavy]):.0%} in front of "
-              f"the surface (frames' mean), median distance from it {np.median([f.distance for f in heavy]) * 100:.2f} cm")
+        in_front, distance = np.mean([f.in_front for f in heavy]), np.median([f.distance for f in heavy])
+        print(f"foreign points of those {len(heavy)} frames: {in_front:.0%} in front of the surface (frames' mean), "
+              f"median distance from it {distance * 100:.2f} cm")
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ def test_each_frame_falls_in_one_group_and_the_shares_split_the_excess(script):
         return script.FramePoints(share, count, 0.5, 0.01)
 
     exact_pts = dict(zip(keys, [pts(0.0, 100)] * 4))
-    noisy_pts = dict(zip(keys, [pts(0.20, 100), pts(0.0, 50), pts(0.01, 99), pts(0.0, 100)]))   # foreign, lost, noise x2
+    noisy_pts = dict(zip(keys, [pts(0.20, 100), pts(0.0, 50), pts(0.01, 99), pts(0.0, 100)]))  # foreign, lost, noise
     rows = {r["group"]: r for r in script.breakdown(noisy_err, exact_err, noisy_pts, exact_pts, 0.05, 0.9)}
     assert [rows[g]["frames"] for g in ("foreign points", "lost points", "depth noise only", "all")] == [1, 1, 2, 4]
     assert rows["foreign points"]["share"] == pytest.approx(10 / 17)
@@ -65,3 +65,12 @@ def test_exact_frames_hold_no_foreign_points_until_the_threshold_enters_the_surf
     assert tight["foreign points"] == tight["all"]
     line = re.search(rf"foreign points of those {tight['all']} frames: (\d+)% in front .* ([\d.]+) cm", text)
     assert line and 0 <= int(line.group(1)) <= 100 and 0 < float(line.group(2)) < 1, text
+
+
+@pytest.mark.parametrize("flag, value, message", [("--threshold", "0", "--threshold must be a positive distance"),
+                                                  ("--foreign", "1.5", "--foreign must be a share"),
+                                                  ("--kept", "-1", "--kept must be a positive ratio")])
+def test_bad_thresholds_are_refused_before_any_work(flag, value, message, tmp_path):
+    args = ["--noisy", str(tmp_path), "--exact", str(tmp_path), flag, value]
+    done = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and message in done.stderr, done.stderr[-2000:]
