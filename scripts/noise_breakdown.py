@@ -13,7 +13,8 @@ and puts each noisy frame in one group, by what its mask did:
 - **depth noise only**: the rest.
 
 Per group: frames, mean Angular-S on noisy and exact frames, and its share of the noisy excess
-``sum(noisy - exact)`` over all paired frames. Session 40:
+``sum(noisy - exact)`` over all paired frames; for the foreign group, where its foreign points lie.
+Session 40:
 
     python scripts/noise_breakdown.py --noisy data/vihope_noise --exact data/vihope_default --split val
 """
@@ -32,10 +33,10 @@ from scipy.spatial.transform import Rotation
 from vihope.checkpoint import resolve_checkpoint
 from vihope.data.dataset import VisuoTactileDataset
 from vihope.models.inputs import partial_cloud
-from vihope.train.evaluation import evaluate_checkpoint
+from vihope.train.evaluation import evaluate_checkpoint, frame_keys
 from vihope.voxels import DEFAULT_OUTLIER_RADIUS
 
-FrameKey = tuple[int, int, int]                   # (trajectory seed, frame index, object id)
+FrameKey = tuple[int, int, int]                   # (object id, trajectory seed, frame index): frame_keys
 
 
 class FramePoints(NamedTuple):
@@ -45,11 +46,6 @@ class FramePoints(NamedTuple):
     count: int                  # how many there are
     in_front: float             # share of the foreign ones nearer the camera than their closest surface point
     distance: float             # median distance (m) of the foreign ones from the surface; NaN if none
-
-
-def _keys(batch: dict[str, torch.Tensor]) -> list[FrameKey]:
-    cols = [batch[k].numpy().astype(np.int64) for k in ("traj_seed", "frame_index", "object_id")]
-    return list(zip(*(c.tolist() for c in cols)))
 
 
 def depth_point_shares(root: str | os.PathLike, split: str, threshold: float, radius: float,
@@ -64,7 +60,7 @@ def depth_point_shares(root: str | os.PathLike, split: str, threshold: float, ra
         batch = ds.batch(np.arange(s, min(s + chunk, len(ds))))
         points, visible, _ = partial_cloud(batch, outlier_radius=radius).visible_depth()
         poses, objects = batch["pose"].numpy().astype(np.float64), batch["object_id"].numpy()
-        for i, key in enumerate(_keys(batch)):
+        for i, key in enumerate(frame_keys(batch)):
             p = points[i][visible[i]].numpy().astype(np.float64)
             if len(p) == 0:
                 out[key] = FramePoints(0.0, 0, float("nan"), float("nan"))
@@ -82,14 +78,15 @@ def depth_point_shares(root: str | os.PathLike, split: str, threshold: float, ra
 def angular_errors(checkpoint: str, root: str | os.PathLike, split: str) -> dict[FrameKey, float]:
     """Angular-S (deg) of ``checkpoint`` on every usable frame of the split."""
     s = evaluate_checkpoint(checkpoint, root, split, tactile_sweep=())["samples"]
-    cols = [np.asarray(s[k]).astype(np.int64).tolist() for k in ("traj_seed", "frame_index", "object_id")]
-    return dict(zip(zip(*cols), np.asarray(s["angular_sym_deg"], dtype=np.float64).tolist()))
+    return dict(zip(frame_keys(s), np.asarray(s["angular_sym_deg"], dtype=np.float64).tolist()))
 
 
 def breakdown(noisy_err: dict[FrameKey, float], exact_err: dict[FrameKey, float],
               noisy_pts: dict[FrameKey, FramePoints], exact_pts: dict[FrameKey, FramePoints],
               foreign: float, kept: float) -> list[dict]:
-    """One row per group (see the module docstring): ``group, frames, noisy_deg, exact_deg, share``."""
+    """One row per group (see the module docstring): ``group, frames, noisy_deg, exact_deg, share``; the
+    foreign group's row also has ``in_front`` (frames' mean share of their foreign points in front of the
+    surface) and ``distance`` (median over its frames of their foreign points' median distance, m)."""
     keys = sorted(set(noisy_err) & set(exact_err) & set(noisy_pts) & set(exact_pts))
     if not keys:
         raise ValueError("no frame of the noisy split has a partner in the exact one: were both generated "
@@ -108,6 +105,9 @@ def breakdown(noisy_err: dict[FrameKey, float], exact_err: dict[FrameKey, float]
                      "noisy_deg": float(noisy[m].mean()) if m.any() else float("nan"),
                      "exact_deg": float(exact[m].mean()) if m.any() else float("nan"),
                      "share": float(np.sum(noisy[m] - exact[m]) / excess) if excess != 0 else float("nan")})
+    heavy = [noisy_pts[k] for k, f in zip(keys, is_foreign) if f]
+    rows[0]["in_front"] = float(np.mean([f.in_front for f in heavy])) if heavy else float("nan")
+    rows[0]["distance"] = float(np.median([f.distance for f in heavy])) if heavy else float("nan")
     return rows
 
 
@@ -142,12 +142,10 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['group']} | {r['frames']} | {r['noisy_deg']:.2f} | {r['exact_deg']:.2f} | {r['share']:.2f} |")
-    paired = set(noisy_err) & set(exact_err) & set(exact_pts)
-    heavy = [f for k, f in noisy_pts.items() if k in paired and f.foreign > args.foreign]   # that group's frames
-    if heavy:
-        in_front, distance = np.mean([f.in_front for f in heavy]), np.median([f.distance for f in heavy])
-        print(f"foreign points of those {len(heavy)} frames: {in_front:.0%} in front of the surface (frames' mean), "
-              f"median distance from it {distance * 100:.2f} cm")
+    foreign = rows[0]
+    if foreign["frames"]:
+        print(f"foreign points of those {foreign['frames']} frames: {foreign['in_front']:.0%} in front of the surface "
+              f"(frames' mean), median distance from it {foreign['distance'] * 100:.2f} cm")
 
 
 if __name__ == "__main__":

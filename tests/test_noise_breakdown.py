@@ -35,6 +35,7 @@ def test_each_frame_falls_in_one_group_and_the_shares_split_the_excess(script):
     assert rows["depth noise only"]["noisy_deg"] == pytest.approx(3.5)
     assert rows["depth noise only"]["exact_deg"] == pytest.approx(3.0)
     assert rows["all"]["share"] == pytest.approx(1.0)
+    assert rows["foreign points"]["in_front"] == 0.5 and rows["foreign points"]["distance"] == 0.01   # its one frame
     # a frame both foreign and short of points counts once, as foreign
     noisy_pts[(0, 0, 0)] = pts(0.20, 10)
     again = {r["group"]: r for r in script.breakdown(noisy_err, exact_err, noisy_pts, exact_pts, 0.05, 0.9)}

@@ -204,26 +204,33 @@ def _longest_object(dataset: VisuoTactileDataset) -> tuple[str, float]:
     return dataset.object_names[ids[worst]], float(diameters[worst])
 
 
-def outlier_radius_problem(dataset: VisuoTactileDataset, radius: float) -> str | None:
-    """What is wrong with ``radius`` (m), the partial cloud's outlier gate (``VoxelConfig.outlier_radius``),
-    for ``dataset``: the text names its longest object when that is longer than the radius (its own depth
-    points could then lie farther than that from their median and be left out); ``None`` when every
-    object fits or ``radius <= 0`` (no gate)."""
+def _radius_problem(dataset: VisuoTactileDataset, radius: float) -> tuple[str, float] | None:
+    """:func:`outlier_radius_problem`'s text and the longest object's diameter (m), or ``None``."""
     if radius <= 0:
         return None
     name, size = _longest_object(dataset)
     if size <= radius:
         return None
     return (f"object {name!r} of {dataset.root} is {size:.3f} m across, more than the partial cloud's outlier "
-            f"radius {radius} m (VoxelConfig.outlier_radius): depth points of the object itself would be left out")
+            f"radius {radius} m (VoxelConfig.outlier_radius): depth points of the object itself would be left "
+            "out"), size
+
+
+def outlier_radius_problem(dataset: VisuoTactileDataset, radius: float) -> str | None:
+    """What is wrong with ``radius`` (m), the partial cloud's outlier gate (``VoxelConfig.outlier_radius``),
+    for ``dataset``: the text names its longest object when that is longer than the radius (its own depth
+    points could then lie farther than that from their median and be left out); ``None`` when every
+    object fits or ``radius <= 0`` (no gate)."""
+    found = _radius_problem(dataset, radius)
+    return None if found is None else found[0]
 
 
 def check_outlier_radius(dataset: VisuoTactileDataset, radius: float) -> None:
     """Raise ``ValueError`` when :func:`outlier_radius_problem` finds one, naming the training flag's value
     that fixes it (1.2 times the longest object, rounded up to the centimetre)."""
-    problem = outlier_radius_problem(dataset, radius)
-    if problem is not None:
-        size = _longest_object(dataset)[1]
+    found = _radius_problem(dataset, radius)
+    if found is not None:
+        problem, size = found
         raise ValueError(f"{problem}. Train with --outlier-radius {np.ceil(size * 120) / 100:.2f} "
                          "(or 0 to keep every point)")
 

@@ -192,8 +192,10 @@ def _trajectories(samples: dict) -> np.ndarray:
     return samples["object_id"].astype(np.int64) * (1 << 32) + samples["traj_seed"].astype(np.int64)
 
 
-def _frame_keys(samples: dict) -> list[tuple[int, int, int]]:
-    """``(object_id, traj_seed, frame_index)`` of each sample: the same frame under any model."""
+def frame_keys(samples: dict) -> list[tuple[int, int, int]]:
+    """``(object_id, traj_seed, frame_index)`` of each sample (numpy arrays or tensors, as in
+    :func:`evaluate_checkpoint`'s samples or a dataset batch): the same frame under any model, or
+    through another sensor of the same seeds."""
     return list(zip(samples["object_id"].tolist(), samples["traj_seed"].tolist(), samples["frame_index"].tolist()))
 
 
@@ -202,11 +204,11 @@ def _paired_section(pose: Sequence[dict]) -> tuple[list[str], dict]:
     if len(pose) < 2:
         return [], {}
     ref = pose[0]
-    ref_index = {k: i for i, k in enumerate(_frame_keys(ref["samples"]))}
+    ref_index = {k: i for i, k in enumerate(frame_keys(ref["samples"]))}
     rows, out = [], {"reference": ref["name"]}
     for r in pose[1:]:
         s = r["samples"]
-        pairs = np.array([(ref_index[k], i) for i, k in enumerate(_frame_keys(s)) if k in ref_index],
+        pairs = np.array([(ref_index[k], i) for i, k in enumerate(frame_keys(s)) if k in ref_index],
                          dtype=np.int64).reshape(-1, 2)
         ia, ib = pairs[:, 0], pairs[:, 1]
         groups = _trajectories(s)[ib]
